@@ -184,6 +184,8 @@ class RigidContact:
             obstacle at the start.
     """
 
+    field_prefix = "contact"  # of the output fields (pairs of two bodies: "interface")
+
     def __init__(self, problem):
         self.problem = problem
         msh = problem.mesh
@@ -285,7 +287,7 @@ class RigidContact:
                 pressure = ufl.conditional(ufl.le(g, 0), trial, 0)  # g = 0 counts as active
                 terms.append(-pressure * ufl.dot(nu, v) * t * pair.ds)
                 if spec.friction > 0:
-                    terms.append(self.friction.term(pair, nu, gamma_h, pressure, n))
+                    terms.extend(self.friction.term(pair, nu, gamma_h, pressure, n))
             else:
                 theta = fem.Constant(self.mesh, PETSc.ScalarType(spec.theta))
 
@@ -299,7 +301,7 @@ class RigidContact:
                              * t * pair.ds)
                 pressure, trial = -P_minus, -P
                 if spec.friction > 0:
-                    terms.append(self.friction.term(pair, nu, gamma_h, pressure, n, theta))
+                    terms.extend(self.friction.term(pair, nu, gamma_h, pressure, n, theta))
             pair.pressure, pair.trial_pressure, pair.gap, pair.normal = pressure, trial, g, nu
         self._force_forms = [[fem.form(pair.pressure * pair.normal[i] * t * pair.ds)
                               for i in range(self.gdim)] for pair in self.pairs]
@@ -382,13 +384,14 @@ class _SlaveNodes:
         w = ufl.TestFunction(S)
         ds = ufl.Measure("ds", domain=msh, subdomain_data=contact.problem.mesh_data.facet_tags,
                          metadata=contact.metadata)
-        self.pressure = fem.Function(S, name="contact_pressure")
-        self.trial_pressure = fem.Function(S, name="contact_trial_pressure")
-        self.gap = fem.Function(S, name="contact_gap")
+        prefix = contact.field_prefix
+        self.pressure = fem.Function(S, name=f"{prefix}_pressure")
+        self.trial_pressure = fem.Function(S, name=f"{prefix}_trial_pressure")
+        self.gap = fem.Function(S, name=f"{prefix}_gap")
         self._out = None
         if degree > 1:  # XDMF stores fields of the mesh's own degree
             S1 = compat.scalar_space(msh, "CG", 1)
-            self._out = [fem.Function(S1, name=n) for n in ("contact_pressure", "contact_gap")]
+            self._out = [fem.Function(S1, name=f"{prefix}_{n}") for n in ("pressure", "gap")]
         pairs = contact.pairs
         self.mass = self._assemble(fem.form(sum(w * ds(p.tag) for p in pairs)))
         self.forms = {name: fem.form(sum(getattr(p, name) * w * ds(p.tag) for p in pairs))

@@ -93,6 +93,9 @@ class Friction:
         self.stretch = [fem.Function(self.S, name=f"stretch_{i}") for i in range(self.gdim)]
         self._stretch_terms = []  # UFL -t_T / k of the penalty pairs, per component
         self.pairs = []  # the pairs with friction
+        # Two bodies: (committed copy, live field) of the counterpart's displacement at the
+        # slave points, committed with u_n (see contactdamage.pairing).
+        self.references: list[tuple[fem.Function, fem.Function]] = []
         self._nodal_forms = None
         self._step_start = None  # (u_n, lambda_n) of the last converged step, for the sensors
 
@@ -100,8 +103,29 @@ class Friction:
     def active(self) -> bool:
         return bool(self.pairs)
 
-    def term(self, pair, nu, gamma_h, pressure, n, theta=None):
+    def obstacle_step(self, obstacle):
+        """The rigid obstacle's displacement since the last converged step (UFL vector)."""
+        lam = self.problem.load_factor
+        return (obstacle.motion_scale(lam) - obstacle.motion_scale(self.load_committed)) \
+            * obstacle._motion
+
+    def term(self, pair, nu, gamma_h, pressure, n, theta=None, reference_step=None):
         """The friction residual of one pair (``theta`` None: penalty), and its fields.
+
+        Args:
+            pair: The contact pair (``spec``, ``ds``, and ``obstacle`` for a rigid one).
+            nu: Unit normal of the counterpart, pointing into the slave body.
+            gamma_h: Penalty (or Nitsche) stiffness ``gamma E / h``.
+            pressure: The pair's contact pressure ``p >= 0`` (UFL).
+            n: The slave's outward facet normal.
+            theta: Nitsche's ``theta``, or None for penalty.
+            reference_step: The counterpart's displacement since the last converged step,
+                at the slave points (UFL vector); None: the rigid obstacle's motion.
+
+        Returns:
+            ``(traction_term, own_term)``: the part that is the traction ``t_T`` acting on
+            the slave (``- int t_T . T v``, the counterpart feels its reaction) and Nitsche's
+            slave-only consistency part (``0`` for penalty). Their sum is the residual.
 
         Sets ``pair.tangential_traction`` (UFL vector ``t_T``), ``pair.slip`` (``du_T``),
         ``pair.trial_excess`` (``|trial| - mu p``, > 0 where slipping) and ``pair.mu_p``.
@@ -110,11 +134,13 @@ class Friction:
         u, t = p.u, p.thickness
         v = ufl.TestFunction(p.V)
         mu = fem.Constant(self.mesh, PETSc.ScalarType(pair.spec.friction))
-        obstacle = pair.obstacle
+        if pair.spec.friction_from > 0:  # frictionless up to that load factor
+            start = fem.Constant(self.mesh, PETSc.ScalarType(pair.spec.friction_from))
+            mu = ufl.conditional(ufl.gt(p.load_factor, start), mu, 0)
         T = ufl.Identity(self.gdim) - ufl.outer(nu, nu)
-        obstacle_step = (obstacle.motion_scale(p.load_factor)
-                         - obstacle.motion_scale(self.load_committed)) * obstacle._motion
-        slip = ufl.dot(T, u - self.u_committed - obstacle_step)
+        if reference_step is None:
+            reference_step = self.obstacle_step(pair.obstacle)
+        slip = ufl.dot(T, u - self.u_committed - reference_step)
         eps = NORM_GUARD * self.contact.E
         radius = mu * pressure
         if theta is None:
@@ -122,6 +148,7 @@ class Friction:
             trial = -gamma_h * (stretch + slip)
             traction = project_disc(trial, radius, eps)
             term = -ufl.dot(traction, v) * t * pair.ds
+            own = 0
             self._stretch_terms.append((pair, -traction / gamma_h))
         else:
             def sigma_T(w):
@@ -129,9 +156,10 @@ class Friction:
 
             trial = sigma_T(u) - gamma_h * slip
             traction = project_disc(trial, radius, eps)
-            test = theta * sigma_T(v) - gamma_h * ufl.dot(T, v)
-            term = (ufl.dot(traction, test) - theta * ufl.dot(sigma_T(u), sigma_T(v))) \
-                / gamma_h * t * pair.ds
+            # (1/gamma_h) proj(P_T) . (theta sigma_T(v) - gamma_h T v) - (theta/gamma_h)
+            # sigma_T(u) . sigma_T(v): the traction -proj(P_T) . T v and the rest.
+            term = -ufl.dot(traction, ufl.dot(T, v)) * t * pair.ds
+            own = theta / gamma_h * ufl.dot(traction - sigma_T(u), sigma_T(v)) * t * pair.ds
         pair.tangential_traction = traction
         pair.slip = slip
         pair.mu_p = radius
@@ -139,7 +167,7 @@ class Friction:
         # 2D tangent: nu rotated by -90 degrees ((1, 0) for a plane with nu = (0, 1)).
         pair.tangent = ufl.as_vector((nu[1], -nu[0])) if self.gdim == 2 else None
         self.pairs.append(pair)
-        return term
+        return term, own
 
     def finalise(self) -> None:
         """Forms of the sensors, once every pair's term is built."""
@@ -159,14 +187,16 @@ class Friction:
                                                 for q, e in self._stretch_terms))
                                    for i in range(self.gdim)]
 
+    def _history_fields(self) -> list[fem.Function]:
+        return [self.u_committed, *self.stretch, *(c for c, _ in self.references)]
+
     def _state(self):
-        return (self.u_committed.x.array.copy(), float(self.load_committed.value),
-                [f.x.array.copy() for f in self.stretch])
+        return (float(self.load_committed.value),
+                [f.x.array.copy() for f in self._history_fields()])
 
     def _set_state(self, state) -> None:
-        self.u_committed.x.array[:] = state[0]
-        self.load_committed.value = state[1]
-        for f, values in zip(self.stretch, state[2], strict=True):
+        self.load_committed.value = state[0]
+        for f, values in zip(self._history_fields(), state[1], strict=True):
             f.x.array[:] = values
 
     # --- predictor ------------------------------------------------------------------------
@@ -184,8 +214,8 @@ class Friction:
         """
         shift = np.zeros(self.gdim)
         for pair in self.pairs:
-            ob = pair.obstacle
-            if ob.motion_from > 0 and lam <= ob.motion_from < target:
+            ob = getattr(pair, "obstacle", None)  # None: a two-body pair
+            if ob is not None and ob.motion_from > 0 and lam <= ob.motion_from < target:
                 shift += (ob.motion_scale(target) - ob.motion_scale(lam)) * ob.motion
         if not shift.any():
             return
@@ -221,6 +251,8 @@ class Friction:
                 f.x.array[:] = values
                 compat.scatter_forward(f)
         self.u_committed.x.array[:] = self.problem.u.x.array
+        for committed, live in self.references:
+            committed.x.array[:] = live.x.array
         self.load_committed.value = float(self.problem.load_factor.value)
 
     @contextlib.contextmanager
@@ -270,13 +302,14 @@ class Friction:
             # Pairs without friction contribute zeros (their nodes are open or frictionless).
             self._nodal_forms = {name: fem.form(sum(f(q) * w * ds(q.tag) for q in self.pairs))
                                  for name, f in quantities.items()}
-            self._fields = {name: fem.Function(nodes.S, name=f"contact_{name}")
+            prefix = self.contact.field_prefix
+            self._fields = {name: fem.Function(nodes.S, name=f"{prefix}_{name}")
                             for name in ("tangential_traction", "slip", "trial_excess",
                                          "status")}
             self._out = None
             if self.problem.scene.model.degree > 1:
                 S1 = compat.scalar_space(self.mesh, "CG", 1)
-                self._out = {name: fem.Function(S1, name=f"contact_{name}")
+                self._out = {name: fem.Function(S1, name=f"{prefix}_{name}")
                              for name in ("tangential_traction", "slip", "status")}
         return nodes
 
@@ -307,6 +340,15 @@ class Friction:
         out["pressure"] = pressure.copy()
         return out
 
+    def gathered(self) -> dict[str, np.ndarray]:
+        """:meth:`nodal` of the slave nodes of all ranks (2D: ``x`` is the first coordinate),
+        on every rank (each node once: its owner lists it), for profiles along a contact."""
+        nodes = self.nodal()
+        out = {k: np.concatenate(self.comm.allgather(nodes[k]))
+               for k in ("pressure", "tangential_traction", "slip", "status")}
+        out["x"] = np.concatenate(self.comm.allgather(nodes["x"][:, 0]))
+        return out
+
     def stick_width(self) -> float:
         """Length of slave boundary in stick (2D, all pairs with friction), in m.
 
@@ -322,8 +364,9 @@ class Friction:
         return positive_length(s, nodes, self.comm)
 
     def output_fields(self) -> list[fem.Function]:
-        """CG1 fields ``contact_tangential_traction``, ``contact_slip`` (the increment of
-        the last step) and ``contact_status`` (0 open, 1 stick, 2 slip)."""
+        """CG1 fields ``<prefix>_tangential_traction``, ``<prefix>_slip`` (the increment of
+        the last step) and ``<prefix>_status`` (0 open, 1 stick, 2 slip); the prefix is
+        ``contact`` against rigid obstacles, ``interface`` between two bodies."""
         self.nodal()
         fields = [self._fields[n] for n in ("tangential_traction", "slip", "status")]
         if self._out is None:

@@ -183,28 +183,47 @@ def _cylinder_on_block(gmsh, g: Geometry) -> None:
     ``block_right`` and ``block_bottom``. Both bodies have the element size ``fine_size``
     within ``fine_radius`` of the origin, growing linearly (slope 1/3) to ``mesh_size`` in
     the cylinder and to ``coarse_size`` (at least ``mesh_size``) in the block.
+
+    With ``half_disk = true`` (tangential loads): the half disk ``y <= radius`` on the block
+    ``[-width, width] x [-height, 0]``; ``contact`` is the whole arc, ``top`` the flat cut,
+    the block's left side is ``block_left`` and there are no symmetry groups.
     """
     occ = gmsh.model.occ
     r, w, h = g.radius, g.width, g.height
     bottom, centre, right = (occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, r, 0.0),
                              occ.addPoint(r, r, 0.0))
-    arc = occ.addCircleArc(bottom, centre, right)
-    top = occ.addLine(right, centre)
-    symmetry = occ.addLine(centre, bottom)
-    cylinder = occ.addPlaneSurface([occ.addCurveLoop([arc, top, symmetry])])
-    # The block has its own corner at the origin: no fragment, so the bodies stay apart.
-    b = [occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, -h, 0.0), occ.addPoint(w, -h, 0.0),
+    if g.half_disk:
+        left = occ.addPoint(-r, r, 0.0)
+        arcs = [occ.addCircleArc(left, centre, bottom), occ.addCircleArc(bottom, centre, right)]
+        top = occ.addLine(right, left)
+        cylinder = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top])])
+        cylinder_groups = (("contact", arcs), ("top", [top]))
+        x0 = -w
+    else:
+        arc = occ.addCircleArc(bottom, centre, right)
+        top = occ.addLine(right, centre)
+        symmetry = occ.addLine(centre, bottom)
+        cylinder = occ.addPlaneSurface([occ.addCurveLoop([arc, top, symmetry])])
+        cylinder_groups = (("contact", [arc]), ("top", [top]), ("symmetry", [symmetry]))
+        x0 = 0.0
+    # The block has its own points at the origin: no fragment, so the bodies stay apart.
+    b = [occ.addPoint(x0, 0.0, 0.0), occ.addPoint(x0, -h, 0.0), occ.addPoint(w, -h, 0.0),
          occ.addPoint(w, 0.0, 0.0)]
     sides = [occ.addLine(b[i], b[(i + 1) % 4]) for i in range(4)]
+    if g.half_disk:  # the top's middle point, at the cylinder's contact point
+        mid = occ.addPoint(0.0, 0.0, 0.0)
+        sides[3:] = [occ.addLine(b[3], mid), occ.addLine(mid, b[0])]
     block = occ.addPlaneSurface([occ.addCurveLoop(sides)])
     occ.synchronize()
     _physical_group(gmsh, 2, [cylinder], 1, "cylinder")
     _physical_group(gmsh, 2, [block], 2, "block")
-    groups = (("contact", arc), ("top", top), ("symmetry", symmetry),
-              ("block_symmetry", sides[0]), ("block_bottom", sides[1]),
-              ("block_right", sides[2]), ("block_top", sides[3]))
-    for i, (name, curve) in enumerate(groups, start=1):
-        _physical_group(gmsh, 1, [curve], i, name)
+    block_groups = ((("block_left" if g.half_disk else "block_symmetry"), sides[:1]),
+                    ("block_bottom", sides[1:2]), ("block_right", sides[2:3]),
+                    ("block_top", sides[3:]))
+    for i, (name, curves) in enumerate(cylinder_groups + block_groups, start=1):
+        _physical_group(gmsh, 1, curves, i, name)
+    if g.half_disk:
+        b[0] = mid  # the refinement centre below
     field = gmsh.model.mesh.field
     distance = field.add("Distance")
     field.setNumbers(distance, "PointsList", [bottom, b[0]])

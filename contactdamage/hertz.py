@@ -88,3 +88,48 @@ def fit(x: np.ndarray, pressure: np.ndarray) -> tuple[float, float]:
     A = np.vstack([np.ones(m.sum()), x[m] ** 2]).T
     (c0, c1), *_ = np.linalg.lstsq(A, p[m] ** 2, rcond=None)
     return math.sqrt(-c0 / c1), math.sqrt(c0)
+
+
+def stick_half_width(a: float, P: float, Q: float, mu: float) -> float:
+    """Cattaneo-Mindlin's stick half-width ``c = a sqrt(1 - Q / (mu P))`` (0 at sliding).
+
+    Valid for a constant normal load ``P`` followed by a growing tangential load
+    ``0 <= Q <= mu P`` between elastically similar bodies (the normal and tangential
+    problems then uncouple; Johnson, *Contact Mechanics*, 1985, section 7.1).
+    """
+    return a * math.sqrt(max(1.0 - Q / (mu * P), 0.0))
+
+
+def cattaneo_traction(x: np.ndarray, a: float, p0: float, mu: float, c: float) -> np.ndarray:
+    """Magnitude of the Cattaneo-Mindlin tangential traction of a 2D Hertz contact.
+
+    ``q(x) = mu p0 sqrt(1 - x^2 / a^2)`` (full slip) minus, over the stick zone ``|x| < c``,
+    the corrective ``mu p0 (c / a) sqrt(1 - x^2 / c^2)``; 0 outside the contact.
+    """
+    x = np.asarray(x, dtype=float)
+    q = mu * p0 * np.sqrt(np.clip(1.0 - (x / a) ** 2, 0.0, None))
+    if c > 0:
+        q = q - mu * p0 * (c / a) * np.sqrt(np.clip(1.0 - (x / c) ** 2, 0.0, None))
+    return q
+
+
+def fit_stick(x: np.ndarray, slack: np.ndarray) -> tuple[float, float]:
+    """Stick half-width ``c`` and centre ``e`` fitted to the slack of the stick nodes.
+
+    In Cattaneo-Mindlin's stick zone the slack ``mu p - |t|`` is the corrective traction
+    ``mu p0 (c / a) sqrt(1 - (x - e)^2 / c^2)``, so its square is a parabola in ``x``: its
+    least-squares fit over the sticking nodes gives ``c`` and ``e`` with an error far below
+    the element size (the analogue of :func:`fit` for the pressure). A threshold on the slack
+    (where a node turns from stick to slip) would be a fraction of ``h`` off.
+
+    Args:
+        x: Coordinates of the sticking nodes along the contact (N,), N >= 3.
+        slack: Their ``mu p - |t|`` (N,), positive.
+
+    Returns:
+        ``(c, e)``.
+    """
+    c2, c1, c0 = np.polyfit(np.asarray(x), np.asarray(slack) ** 2, 2)
+    scale = -c2
+    e = c1 / (2.0 * scale)
+    return math.sqrt(c0 / scale + e * e), e

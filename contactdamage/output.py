@@ -91,26 +91,25 @@ class ResultsWriter:
             self._dg0 = {}
         self.steps_written = 0
 
-    def _friction(self):
-        """The contact's friction terms, if any pair has friction (else None)."""
-        contact = self.problem.contact
-        if contact is None or not contact.friction.active:
-            return None
-        return contact.friction
+    def _contacts(self) -> list[tuple[str, object]]:
+        """``(prefix, contact)`` of the rigid-obstacle pairs and of the two-body pairs."""
+        p = self.problem
+        return [(prefix, c) for prefix, c in (("contact", p.contact), ("interface", p.pairing))
+                if c is not None]
 
     def _contact_sensors(self) -> dict:
         """Name -> callable of the per-step contact sensors the scene has (none without).
 
         ``contact_force`` and ``tangential_force`` sum over the rigid-obstacle pairs,
-        ``interface_force`` over the pairs between two bodies (its slave sides).
+        ``interface_force`` and ``interface_tangential_force`` over the pairs between two
+        bodies (their slave sides).
         """
         sensors = {}
-        if self.problem.contact is not None:
-            sensors["contact_force"] = self.problem.contact.force
-            if self._friction() is not None:
-                sensors["tangential_force"] = self._friction().force
-        if self.problem.pairing is not None:
-            sensors["interface_force"] = self.problem.pairing.force
+        for prefix, c in self._contacts():
+            sensors[f"{prefix}_force"] = c.force
+            if c.friction.active:
+                name = "tangential_force" if prefix == "contact" else f"{prefix}_tangential_force"
+                sensors[name] = c.friction.force
         return sensors
 
     def _contact_columns(self) -> list[str]:
@@ -146,12 +145,10 @@ class ResultsWriter:
                 f = self._dg0[name] = fem.Function(self.W, name=name)
             f.x.array[self._cell_dofs] = self.cell_average(values)
             self.xdmf.write_function(f, t)
-        if self.problem.contact is not None:
-            for f in self.problem.contact.output_fields():
+        for _, c in self._contacts():
+            fields = c.output_fields() + (c.friction.output_fields() if c.friction.active else [])
+            for f in fields:
                 self.xdmf.write_function(f, t)
-            if self._friction() is not None:
-                for f in self._friction().output_fields():
-                    self.xdmf.write_function(f, t)
         self.steps_written += 1
 
     def summary(self, result: RunResult, wall_time: float) -> dict:
@@ -165,13 +162,13 @@ class ResultsWriter:
 
         forces = [abs(r.force) for r in result.history]
         contact = {}
-        if p.contact is not None:
-            contact = {"contact_force": p.contact.force(), "contact_width": p.contact.width()}
-            if self._friction() is not None:
-                contact["tangential_force"] = self._friction().force()
-                contact["stick_width"] = self._friction().stick_width()
-        if p.pairing is not None:
-            contact["interface_force"] = p.pairing.force()
+        for prefix, c in self._contacts():
+            contact[f"{prefix}_force"] = c.force()
+            contact[f"{prefix}_width"] = c.width()
+            if c.friction.active:
+                tangential = "" if prefix == "contact" else f"{prefix}_"
+                contact[f"{tangential}tangential_force"] = c.friction.force()
+                contact[f"{tangential}stick_width"] = c.friction.stick_width()
         return {
             "scene": p.scene.name,
             "converged": result.converged,

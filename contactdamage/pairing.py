@@ -75,8 +75,9 @@ import dolfinx.fem.petsc as fem_petsc
 import ufl
 from dolfinx import fem
 
-from contactdamage import compat
+from contactdamage import compat, contact, friction
 from contactdamage.scene import SceneError
+from contactdamage.sensors import positive_length
 
 SNAP = 1e-8  # offsets below SNAP * h are rounding: coincident nodes
 GAUSS = np.array([-1.0, 1.0]) / np.sqrt(3.0)  # 2-point Gauss on [-1, 1], weights 1
@@ -228,6 +229,8 @@ class TwoBodyContact:
             (P2, 3D).
     """
 
+    field_prefix = "interface"  # of the output fields (rigid obstacles: "contact")
+
     def __init__(self, problem):
         self.problem = problem
         msh = problem.mesh
@@ -260,10 +263,12 @@ class TwoBodyContact:
         self._slave_rows = self.P.getRowSum()  # 1 on the slave rows (P reproduces constants)
         d_vec.pointwiseMult(d_vec, self._slave_rows)  # zero off the slave rows
         compat.scatter_forward(self.offset)
+        self._nodal = None
         self._forms()
         self._bc_rows = self._dirichlet_rows()
         self._r = fem_petsc.create_vector(self.residual_form)
         self._tmp = self._r.duplicate()
+        self._check_initial_overlap()
 
     # --- P ----------------------------------------------------------------------------------
 
@@ -318,6 +323,7 @@ class TwoBodyContact:
     def _forms(self) -> None:
         p = self.problem
         msh, V, t = p.mesh, p.V, p.thickness
+        self.mesh, self.gdim = msh, msh.geometry.dim
         W = compat.scalar_space(msh, "DG", 0)
         self.E = fem.Function(W, name="E")
         self.lame_lambda = fem.Function(W, name="lambda")
@@ -331,16 +337,21 @@ class TwoBodyContact:
         self.D_cell = fem.Function(W, name="D_cell")  # the slave cells' damage (Nitsche)
         self._weights = p.qweights / p.qweights.sum()
         self.sync_damage()
-        params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         n = ufl.FacetNormal(msh)
-        metadata = {"quadrature_rule": "GLL", "quadrature_degree": 1}  # the facets' nodes
+        self.metadata = {"quadrature_rule": "GLL", "quadrature_degree": 1}  # the facets' nodes
         ds = ufl.Measure("ds", domain=msh, subdomain_data=p.mesh_data.facet_tags,
-                         metadata=metadata)
+                         metadata=self.metadata)
+        # Friction: the slip is relative to the master's points, u_m = P u, since the last
+        # converged step (u_m committed with u_n; see contactdamage.friction).
+        self.friction = friction.Friction(self)
+        self.u_m_committed = fem.Function(V, name="master_displacement_committed")
+        self.friction.references.append((self.u_m_committed, self.u_m))
         terms, slave_terms = [], []
-        self.gaps, self.pressures, self.measures = [], [], []
-        for (_, c), normal in zip(self.entries, self.normals, strict=True):
-            dsi = ds(p.mesh_data.boundaries[c.slave])
+        self.pairs = []
+        for (i, c), normal in zip(self.entries, self.normals, strict=True):
+            tag = p.mesh_data.boundaries[c.slave]
+            dsi = ds(tag)
             # nu: the master's normal, pointing into the slave (against the slave's outward
             # normal n on average; nu = -n on a flat slave).
             nu = fem.Constant(msh, PETSc.ScalarType((0.0, 0.0)))
@@ -351,25 +362,35 @@ class TwoBodyContact:
                 nu.value[:] = -normal
             gap = ufl.dot(self.offset + p.u - self.u_m, nu)
             k = fem.Constant(msh, PETSc.ScalarType(c.gamma)) * self.E / ufl.CellDiameter(msh)
+            theta = None
             if c.method == "nitsche":
                 theta = fem.Constant(msh, PETSc.ScalarType(c.theta))
 
                 def sigma_n(w, nu=nu):  # the slave's normal stress, (1 - D_cell) C:eps
-                    stress = (1 - self.D_cell) * p.effective_stress(w, params)
-                    return -ufl.dot(nu, ufl.dot(stress, n))
+                    return -ufl.dot(nu, ufl.dot(self.stress(w), n))
 
                 P = sigma_n(p.u) + k * gap
                 P_minus = ufl.conditional(ufl.le(P, 0), P, 0)  # P = 0 counts as active
-                pressure = -P_minus
+                pressure, trial = -P_minus, -P
                 # The slave's consistency / symmetry term: slave test functions only, it
                 # stays on the slave (it is no interface traction: no P^T).
                 slave_terms.append(theta / k * (P_minus - sigma_n(p.u)) * sigma_n(v) * t * dsi)
             else:
-                pressure = ufl.conditional(ufl.le(gap, 0), -k * gap, 0)  # g = 0 is active
+                trial = -k * gap
+                pressure = ufl.conditional(ufl.le(gap, 0), trial, 0)  # g = 0 is active
             terms.append(-pressure * ufl.dot(nu, v) * t * dsi)  # the traction: through P^T
-            self.gaps.append(gap)
-            self.pressures.append(pressure)
-            self.measures.append(dsi)
+            pair = types.SimpleNamespace(
+                index=i, key=f"contact[{i}]", spec=c, tag=tag, ds=dsi,
+                facets=p.mesh_data.facet_tags.find(tag), normal=nu, gap=gap,
+                pressure=pressure, trial_pressure=trial)
+            if c.friction > 0:
+                traction, own = self.friction.term(pair, nu, k, pressure, n, theta,
+                                                   reference_step=self.u_m - self.u_m_committed)
+                terms.append(traction)
+                if c.method == "nitsche":
+                    slave_terms.append(own)
+            self.pairs.append(pair)
+        self.friction.finalise()
         r = sum(terms[1:], terms[0])
         self.residual_form = fem.form(r)
         self.du_form = fem.form(ufl.derivative(r, p.u, du))
@@ -379,8 +400,25 @@ class TwoBodyContact:
             r_s = sum(slave_terms[1:], slave_terms[0])
             self.slave_forms = (fem.form(r_s), fem.form(ufl.derivative(r_s, p.u, du)),
                                 fem.form(ufl.derivative(r_s, self.u_m, du)))
-        self._force_forms = [fem.form(pr * t * dsi)
-                             for pr, dsi in zip(self.pressures, self.measures, strict=True)]
+        self._force_forms = [fem.form(q.pressure * t * q.ds) for q in self.pairs]
+
+    def stress(self, w):
+        """The bulk's stress ``(1 - D_cell) C:eps(w)`` with per-cell material constants."""
+        params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
+        return (1 - self.D_cell) * self.problem.effective_stress(w, params)
+
+    def _check_initial_overlap(self) -> None:
+        """No slave node may start inside the master body (beyond rounding)."""
+        x = self.mesh.geometry.x
+        extent = self.comm.allreduce(float(np.ptp(x[:, 0]) + np.ptp(x[:, 1])) if len(x) else 0.0,
+                                     op=MPI.MAX)
+        tol = contact.OVERLAP_TOLERANCE * extent
+        gap = self.nodal()["gap"]
+        worst = self.comm.allreduce(float(np.min(gap, initial=np.inf)), op=MPI.MIN)
+        if worst < -tol:
+            names = " and ".join(f"{c.slave!r}/{c.master!r}" for _, c in self.entries)
+            raise SceneError("contact", f"the bodies of {names} start overlapping by "
+                                        f"{-worst:.3g} m (tolerance {tol:.1g} m)")
 
     def sync_damage(self) -> None:
         """Refresh ``D_cell`` (the cell mean of the quadrature damage ``D``); local + ghosts."""
@@ -479,6 +517,29 @@ class TwoBodyContact:
         """Normal contact force on the slave sides, all pairs (N)."""
         return float(sum(self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM)
                          for f in self._force_forms))
+
+    def commit(self) -> None:
+        """A step converged: commit the friction history (``u_n`` and ``P u_n``)."""
+        self.transfer(compat.petsc_vec(self.problem.u))
+        self.friction.commit()
+
+    def nodal(self) -> dict[str, np.ndarray]:
+        """Pressure, trial pressure and gap at the owned slave nodes (as
+        :meth:`contactdamage.contact.RigidContact.nodal`, the gap to the master's points)."""
+        if self._nodal is None:
+            self._nodal = contact._SlaveNodes(self)
+        return self._nodal.values()
+
+    def width(self) -> float:
+        """Length of slave boundary in contact, all pairs (m): where the trial pressure is
+        positive, interpolated linearly along each facet."""
+        self.nodal()
+        return positive_length(self._nodal.trial_pressure.x.array, self._nodal, self.comm)
+
+    def output_fields(self) -> list[fem.Function]:
+        """CG1 fields ``interface_pressure`` and ``interface_gap`` (0 off the slave nodes)."""
+        self.nodal()
+        return self._nodal.output_fields()
 
     def destroy(self) -> None:
         for obj in (self.P, self._r, self._tmp):

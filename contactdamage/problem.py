@@ -158,6 +158,7 @@ class DamageProblem:
     def _supports_and_load(self):
         msh, fdim = self.mesh, self.mesh.topology.dim - 1
         bcs = []
+        self._ramped_supports = []  # (support, its value's Constant)
         for i, s in enumerate(self.scene.supports):
             if s.group:
                 dim, entities = fdim, self._facets(s.group, f"supports[{i}].group")
@@ -170,10 +171,14 @@ class DamageProblem:
                 dim = 0
                 if self.comm.allreduce(len(entities), op=MPI.SUM) == 0:
                     raise SceneError(f"supports[{i}].point", f"no mesh vertex at {list(s.point)}")
+            value = PETSc.ScalarType(s.value)
+            if s.ramp:  # moved by set_load
+                value = fem.Constant(msh, PETSc.ScalarType(0.0))
+                self._ramped_supports.append((s, value))
             for c in s.fix:
                 sub = self.V.sub(COMPONENTS.index(c))
                 dofs = self._component_dofs(c, dim, entities)
-                bcs.append(fem.dirichletbc(PETSc.ScalarType(s.value), dofs, sub))
+                bcs.append(fem.dirichletbc(value, dofs, sub))
         lo = self.scene.loading
         facets = self._facets(lo.group, "loading.group")
         loaded_dofs = self._component_dofs(lo.component, fdim, facets)
@@ -234,6 +239,21 @@ class DamageProblem:
         self.load_scale.value = scale
         if self.scene.loading.kind == "displacement":
             self.imposed.value = scale * self.scene.loading.value
+        for s, value in self._ramped_supports:
+            a, b = s.ramp
+            value.value = min(max((factor - a) / (b - a), 0.0), 1.0) * s.value
+
+    def load_stages(self) -> list[float]:
+        """Load factors in (0, 1) where the load program changes course (sorted).
+
+        ``loading.ramp_to``, the ends of the supports' ramps, the contacts' ``motion_from``
+        and ``friction_from``: the solver ends a step on each and does not extrapolate the
+        previous increment across it (the last stage's increment is no guess for the next).
+        """
+        s = self.scene
+        points = {s.loading.ramp_to, *(x for sup in s.supports for x in sup.ramp)}
+        points |= {x for c in s.contacts for x in (c.motion_from, c.friction_from)}
+        return sorted(x for x in points if 0 < x < 1)
 
     # --- damage ---------------------------------------------------------------------------
 
@@ -297,6 +317,8 @@ class DamageProblem:
         self.committed = self.trial.copy()
         if self.contact is not None:
             self.contact.commit()
+        if self.pairing is not None:
+            self.pairing.commit()
 
     def restore_history(self) -> None:
         """Drop the trial state (a step is being retried)."""

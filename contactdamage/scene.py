@@ -86,12 +86,18 @@ class Model:
 
 @dataclass(frozen=True)
 class Support:
-    """Dirichlet support: fixed components on a facet group, or at one point."""
+    """Dirichlet support: fixed components on a facet group, or at one point.
+
+    The components are held at ``value`` (m); with ``ramp = [a, b]`` they move from 0 to
+    ``value`` as the load factor goes from ``a`` to ``b`` (held at 0 before, at ``value``
+    after): a second load stage, such as the tangential shift of Cattaneo-Mindlin.
+    """
 
     group: str = ""
     point: tuple[float, ...] = ()
     fix: tuple[str, ...] = ()
     value: float = 0.0
+    ramp: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -140,7 +146,10 @@ class Contact:
     on by ``(load factor - motion_from) / (1 - motion_from) * motion``. ``method`` is
     ``"penalty"`` (stiffness ``gamma E / h``) or ``"nitsche"`` (Chouly-Hild-Renard, with
     ``theta`` = 1, 0 or -1). ``friction`` is Coulomb's coefficient (0: frictionless, and
-    no friction term at all), on the slip increment of each load step.
+    no friction term at all), on the slip increment of each load step; with
+    ``friction_from = a`` the contact is frictionless up to load factor ``a`` (a
+    frictionless normal stage before a tangential one). ``master`` (instead of an obstacle)
+    names the facet group of another body, paired through ``projection``.
     """
 
     slave: str = ""
@@ -158,6 +167,7 @@ class Contact:
     gamma: float = 100.0
     theta: int = 1
     friction: float = 0.0
+    friction_from: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -398,6 +408,9 @@ def _check_support(s: Support, key: str, dim: int) -> None:
         raise SceneError(f"{key}.fix", "list at least one component")
     for i, c in enumerate(s.fix):
         _one_of(f"{key}.fix[{i}]", c, COMPONENTS[:dim])
+    if s.ramp and (len(s.ramp) != 2 or not 0 <= s.ramp[0] < s.ramp[1] <= 1):
+        raise SceneError(f"{key}.ramp", "expected [start, end] load factors with "
+                                        f"0 <= start < end <= 1, got {list(s.ramp)}")
 
 
 def _check_loading(lo: Loading, dim: int) -> None:
@@ -441,8 +454,7 @@ def _check_contact(c: Contact, key: str, dim: int) -> None:
         _positive(f"{key}.gamma", c.gamma)
         if c.theta not in (1, 0, -1):
             raise SceneError(f"{key}.theta", f"must be 1, 0 or -1, got {c.theta}")
-        if c.friction != 0:
-            raise SceneError(f"{key}.friction", "friction between two bodies is not available yet")
+        _check_friction(c, key)
         return
     _one_of(f"{key}.obstacle", c.obstacle, tuple(OBSTACLES))
     vectors = ("point", "normal") if c.obstacle == "plane" else ("centre",)
@@ -463,8 +475,14 @@ def _check_contact(c: Contact, key: str, dim: int) -> None:
         raise SceneError(f"{key}.theta", f"must be 1, 0 or -1, got {c.theta}")
     if not 0 <= c.motion_from < 1:
         raise SceneError(f"{key}.motion_from", f"must be in [0, 1), got {c.motion_from!r}")
+    _check_friction(c, key)
+
+
+def _check_friction(c: Contact, key: str) -> None:
     if c.friction < 0:
         raise SceneError(f"{key}.friction", f"must be >= 0, got {c.friction!r}")
+    if not 0 <= c.friction_from < 1:
+        raise SceneError(f"{key}.friction_from", f"must be in [0, 1), got {c.friction_from!r}")
 
 
 def _check_output(o: Output) -> None:

@@ -332,16 +332,19 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     increment.zeroEntries()
     nominal = 1.0 / problem.scene.loading.steps
     dlam, lam, lam_increment = nominal, 0.0, 0.0
+    stages = problem.load_stages()
     cuts_in_a_row, total_cuts, step = 0, 0, 0
     result = RunResult(converged=True, reason="reached load factor 1")
     start = time.perf_counter()
     try:
         while lam < 1.0 - 1e-12:
-            target = min(1.0, lam + dlam)
+            target = min([1.0, lam + dlam] + [x for x in stages if x > lam + 1e-12])
             problem.set_load(target)
-            # Predictor: the previous increment, scaled to this step's size.
+            # Predictor: the previous increment, scaled to this step's size, unless a new
+            # stage of the load program starts here.
             u_prev.copy(u_vec)
-            if lam_increment > 0:
+            new_stage = any(abs(lam - x) <= 1e-12 for x in stages)
+            if lam_increment > 0 and not new_stage:
                 u_vec.axpy((target - lam) / lam_increment, increment)
             compat.scatter_forward(problem.u)
             if problem.contact is not None:  # friction: an obstacle starting to move

@@ -1,15 +1,19 @@
-"""Cattaneo-Mindlin on a rigid plane: the stick zone of the Hertz cylinder under a shear.
+"""Cattaneo-Mindlin: the stick zone of a cylinder pressed, then sheared, on a flat.
 
-The built-in ``hertz`` scene, meshed as the half disk (``geometry.half_disk``), with its
-flat top held horizontally and lowered by ``--approach`` over load factor 0 to 0.5 (the
-normal load P, measured), then the plane moved along +x by ``--shift`` over 0.5 to 1 (the
-tangential load Q, measured). Each step prints P, Q, Q / (mu P), the contact half-width a
-and the stick ratio c / a (stick width over contact width) against sqrt(1 - Q / (mu P)).
+Default: the built-in ``mindlin`` scene, a concrete half disk on a block of the same
+concrete (two bodies, where the formula is exact). ``--rigid``: the ``hertz`` half disk on a
+rigid plane, which moves along +x (there the normal and tangential problems couple). In
+both, the flat top is lowered by ``--approach`` over load factor 0 to 0.5 (the normal load
+P, measured), then the top (or the plane) is shifted by ``--shift`` over 0.5 to 1 (the
+tangential load Q, measured). Each step prints P, Q / (mu P), the contact half-width a
+against Hertz and the stick ratio c / a against sqrt(1 - Q / (mu P)); ``--profile`` prints
+the final tangential traction against the analytic one.
 
-    .venv/bin/python demos/mindlin.py --fine-size 5e-4          # a / 10, a few seconds
-    .venv/bin/python demos/mindlin.py --fine-size 1.25e-4 --steps 16   # a / 39, ~5 min
+    .venv/bin/python demos/mindlin.py                      # a / 12, a few seconds
+    .venv/bin/python demos/mindlin.py --fine-size 1.25e-4  # a / 48
+    .venv/bin/python demos/mindlin.py --rigid              # on a rigid plane
 
-See docs/contact.md (Friction, Cattaneo-Mindlin) for what the numbers show.
+See docs/contact.md (Cattaneo-Mindlin) for what the numbers show.
 """
 
 import argparse
@@ -19,64 +23,89 @@ import numpy as np
 
 from mpi4py import MPI
 
+from contactdamage.friction import STICK
 from contactdamage.geometry import build_mesh
+from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
 from contactdamage.solver import run_load_steps
 
 
+def scene_table(args) -> dict:
+    """The scene of the run: ``mindlin`` (two bodies) or the ``hertz`` half disk (rigid)."""
+    if not args.rigid:
+        data, _ = read_scene_table("mindlin")
+        overrides = [f"supports.0.value={args.shift}"]
+    else:
+        data, _ = read_scene_table("hertz")
+        data["supports"] = [{"group": "top", "fix": ["x"], "value": args.shift,
+                             "ramp": [0.5, 1.0]}]
+        overrides = ["geometry.half_disk=true", 'loading.kind="displacement"',
+                     'loading.component="y"', "loading.ramp_to=0.5"]
+    return apply_overrides(data, overrides + [
+        f"geometry.fine_size={args.fine_size}", f"loading.value={-args.approach}",
+        f"loading.steps={args.steps}", f'contact.0.method="{args.method}"',
+        f"contact.0.friction={args.mu}", "output.fields=false",
+        f"contact.0.friction_from={0.5 if args.frictionless_normal_stage else 0.0}"] + args.set)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rigid", action="store_true", help="on a rigid plane, not a block")
+    parser.add_argument("--frictionless-normal-stage", action="store_true",
+                        help="friction only from load factor 0.5 on (contact.friction_from)")
     parser.add_argument("--method", default="penalty", choices=("penalty", "nitsche"))
     parser.add_argument("--mu", type=float, default=0.5)
-    parser.add_argument("--approach", type=float, default=4.5e-4, help="top lowered by (m)")
-    parser.add_argument("--shift", type=float, default=1.7e-4, help="plane moved by (m)")
+    parser.add_argument("--approach", type=float, default=5.6e-4, help="top lowered by (m)")
+    parser.add_argument("--shift", type=float, default=3.0e-4, help="tangential shift (m)")
     parser.add_argument("--fine-size", type=float, default=5e-4)
     parser.add_argument("--steps", type=int, default=8)
     parser.add_argument("--set", action="append", default=[], help="more KEY=VALUE overrides")
     parser.add_argument("--profile", action="store_true",
-                        help="print x, p, t_T, t_T / (mu p) and the status of the contact nodes")
+                        help="print x, p, t_T and the analytic traction at the contact nodes")
     args = parser.parse_args()
 
-    data, _ = read_scene_table("hertz")
-    data["supports"] = [{"group": "top", "fix": ["x"]}]
-    data = apply_overrides(data, [
-        "geometry.half_disk=true", f"geometry.fine_size={args.fine_size}",
-        'loading.kind="displacement"', 'loading.component="y"',
-        f"loading.value={-args.approach}", "loading.ramp_to=0.5", f"loading.steps={args.steps}",
-        f'contact.0.method="{args.method}"', f"contact.0.friction={args.mu}",
-        f"contact.0.motion=[{args.shift}, 0.0]", "contact.0.motion_from=0.5",
-        "output.fields=false"] + args.set)
-    scene = scene_from_dict(data)
+    scene = scene_from_dict(scene_table(args))
     problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    contact = problem.contact if args.rigid else problem.pairing
+    body, R = scene.materials["cylinder"], scene.geometry.radius
+    block = None if args.rigid else scene.materials["block"]
+
+    def hertz(P: float) -> tuple[float, float]:
+        return closed_form(P, R, body.E, body.nu, *((block.E, block.nu) if block else ()))
+
     rank0 = problem.comm.rank == 0
 
     def on_step(record) -> None:
-        friction = problem.contact.friction
-        P, Q = problem.contact.force(), friction.force()
-        width, stick = problem.contact.width(), friction.stick_width()
-        ratio = Q / (args.mu * P)
-        formula = math.sqrt(max(1.0 - ratio, 0.0))
+        P, Q = contact.force(), contact.friction.force()
+        width, stick = contact.width(), contact.friction.stick_width()
+        a = hertz(P)[0]
+        nodes = contact.friction.gathered()
+        sticking = nodes["status"] == STICK
+        c_fit = math.nan
+        if Q > 1e-3 * args.mu * P and sticking.sum() >= 3:
+            slack = args.mu * nodes["pressure"] - np.abs(nodes["tangential_traction"])
+            c_fit = fit_stick(nodes["x"][sticking], slack[sticking])[0]
         if rank0:
-            print(f"load {record.load_factor:.4f}  P {P:.4e}  Q {Q:.4e}  Q/(mu P) {ratio:.4f}  "
-                  f"a {width / 2:.4e}  c/a {stick / width:.4f}  formula {formula:.4f}", flush=True)
+            print(f"load {record.load_factor:.4f}  P {P:.4e}  Q/(mu P) {Q / (args.mu * P):.4f}"
+                  f"  a/a_Hertz {width / 2 / a:.4f}  c/a {stick / width:.4f}  "
+                  f"c_fit/a_Hertz {c_fit / a:.4f}  "
+                  f"formula {stick_half_width(1.0, P, Q, args.mu):.4f}", flush=True)
 
     result = run_load_steps(problem, on_step, log=lambda line: None)
     if rank0:
         print(result.reason, f"({problem.num_dofs()} dofs)")
     if args.profile:
-        nodes = problem.contact.friction.nodal()
-        comm = problem.comm
-        x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
-        columns = [np.concatenate(comm.allgather(nodes[k]))
-                   for k in ("pressure", "tangential_traction", "status")]
-        order = np.argsort(x)
+        nodes = contact.friction.gathered()
+        x, p, t = nodes["x"], nodes["pressure"], nodes["tangential_traction"]
+        P, Q = contact.force(), contact.friction.force()
+        a, p0 = hertz(P)
+        exact = cattaneo_traction(x, a, p0, args.mu, stick_half_width(a, P, Q, args.mu))
         if rank0:
-            for i in order:
-                p, t, status = (c[i] for c in columns)
-                if p > 0:
-                    print(f"{x[i]: .4e}  p {p:.4e}  t {t: .4e}  t/(mu p) {t / (args.mu * p): .4f}"
-                          f"  status {int(status)}")
+            for i in np.argsort(x):
+                if p[i] > 0:
+                    print(f"{x[i]: .4e}  p {p[i]:.4e}  |t| {abs(t[i]):.4e}  "
+                          f"Cattaneo-Mindlin {exact[i]:.4e}")
 
 
 if __name__ == "__main__":

@@ -77,6 +77,13 @@ BAD = [
      "model.regularisation: must be one of local, gradient, integral"),
     (GOOD, ["--set", "geometry.notch_depth=2.0", "--set", 'geometry.generator="notched_bar"'],
      "geometry.notch_depth: must be < height"),
+    (GOOD, ["--set", "supports.0.ramp=[0.5]"], "supports[0].ramp: expected [start, end]"),
+    (GOOD, ["--set", "supports.0.ramp=[0.7, 0.5]"], "supports[0].ramp: expected [start, end]"),
+    ("", ["mindlin", "--set", "contact.0.friction=-0.1"], "contact[0].friction: must be >= 0"),
+    ("", ["mindlin", "--set", "contact.0.friction_from=1.0"],
+     "contact[0].friction_from: must be in [0, 1)"),
+    ("", ["mindlin", "--set", "contact.0.gamma=0"], "contact[0].gamma: must be > 0"),
+    ("", ["hertz", "--set", "contact.0.gamma=-1"], "contact[0].gamma: must be > 0"),
 ]
 
 

@@ -22,6 +22,7 @@ import ufl
 from dolfinx import fem
 
 from contactdamage import compat
+from contactdamage.friction import SLIP, STICK
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import SceneError, apply_overrides, scene_from_dict
@@ -107,7 +108,7 @@ def patch_errors(problem):
     local = slave[(slave >= start) & (slave < imap.local_range[1])] - start
     gap = (tp.offset.x.array + problem.u.x.array - tp.u_m.x.array).reshape(-1, 2)[local, 1]
     # k = gamma E / h, h the diameter of the (uniform) slave cells.
-    ds = tp.measures[0]
+    ds = tp.pairs[0].ds
     h = (comm.allreduce(fem.assemble_scalar(fem.form(ufl.CellDiameter(problem.mesh) * ds)),
                         op=MPI.SUM)
          / comm.allreduce(fem.assemble_scalar(fem.form(1.0 * ds)), op=MPI.SUM))
@@ -165,6 +166,27 @@ def test_patch_test_passes(overrides):
     assert problem.bodies[1].name == "upper"
     assert displacement_error(problem) < 1e-8  # the same closed form serially and on 2 ranks
     assert problem.pairing.force() == pytest.approx(PRESSURE, rel=1e-10)
+
+
+def _random_state(problem, solver, seed: int, shift=None):
+    """A state x of random displacements of 2e-6 (gaps of both signs along the interface),
+    plus ``shift`` if given, and a random direction dx; the residual evaluated at x (as SNES
+    does: F at x sets u and u_m before J). Both vanish on the Dirichlet dofs, where the
+    residual is x - g."""
+    x = solver.x.duplicate()
+    rnd = PETSc.Random().create(problem.comm)
+    rnd.setSeed(seed)
+    x.setRandom(rnd)
+    x.shift(-0.5)
+    x.scale(2e-6)
+    if shift is not None:
+        x.axpy(1.0, compat.petsc_vec(shift))
+    dx = x.duplicate()
+    dx.setRandom(rnd)
+    for vec in (x, dx):
+        fem_petsc.set_bc(vec, problem.bcs)
+    solver._residual(solver.snes, x, x.duplicate())
+    return x, dx
 
 
 def _assert_coupled_jacobian(solver, x, dx, eps: float = 1e-12) -> None:
@@ -227,18 +249,39 @@ def test_jacobian_matches_finite_differences(overrides):
     problem = problem_of(['geometry.interface="nonmatching"', *overrides])
     problem.set_load(1.0)
     solver = DisplacementSolver(problem)
-    x = solver.x.duplicate()
-    rnd = PETSc.Random().create(problem.comm)
-    rnd.setSeed(7)
-    x.setRandom(rnd)
-    x.shift(-0.5)
-    x.scale(2e-6)  # gaps of both signs along the interface
-    dx = x.duplicate()
-    dx.setRandom(rnd)
-    for vec in (x, dx):  # on the Dirichlet dofs the residual is x - g: keep them at g (= 0)
-        fem_petsc.set_bc(vec, problem.bcs)
-    f0 = x.duplicate()
-    solver._residual(solver.snes, x, f0)  # as SNES does: F at x sets u and u_m, then J
+    x, dx = _random_state(problem, solver, seed=7)
+    _assert_coupled_jacobian(solver, x, dx)
+    solver.destroy()
+    problem.destroy()
+
+
+@pytest.mark.parametrize("state", ["stick", "slip"])
+@pytest.mark.parametrize("method, theta", [("penalty", 1), ("nitsche", 1), ("nitsche", 0),
+                                           ("nitsche", -1)])
+def test_friction_jacobian_matches_finite_differences(method, theta, state):
+    """The coupled Jacobian with Coulomb friction between the bodies against central
+    differences (non-matching interface, the state of the frictionless test).
+
+    The committed state ``u_n`` (and ``P u_n``) is a smooth field of 2e-6, so the slip
+    increment is ~2e-6 and the trial traction ``k |du_T|`` ~1e5 Pa against pressures of the
+    same order: with ``mu = 1e3`` every node in contact sticks, with ``mu = 1e-3`` every one
+    slips (checked). Step and tolerance are those of the frictionless test.
+    """
+    mu = 1e3 if state == "stick" else 1e-3
+    problem = problem_of(['geometry.interface="nonmatching"', f'contact.0.method="{method}"',
+                          f"contact.0.theta={theta}", f"contact.0.friction={mu}"])
+    problem.set_load(1.0)
+    solver = DisplacementSolver(problem)
+    pair = problem.pairing
+    pair.friction.u_committed.interpolate(
+        lambda x: np.vstack([2e-6 * np.sin(3 * x[0] + x[1]), 1e-6 * np.cos(2 * x[0])]))
+    pair.P.mult(compat.petsc_vec(pair.friction.u_committed), compat.petsc_vec(pair.u_m_committed))
+    compat.scatter_forward(pair.u_m_committed)
+    x, dx = _random_state(problem, solver, seed=5)
+    status = pair.friction.nodal()["status"]
+    counts = [pair.comm.allreduce(int(np.sum(status == s)), op=MPI.SUM) for s in (STICK, SLIP)]
+    expected = 0 if state == "stick" else 1
+    assert counts[expected] > 3 and counts[1 - expected] == 0, counts
     _assert_coupled_jacobian(solver, x, dx)
     solver.destroy()
     problem.destroy()
@@ -303,9 +346,9 @@ def slave_pressures(problem):
     tp = problem.pairing
     tp.transfer(compat.petsc_vec(problem.u))
     v = ufl.TestFunction(problem.V)
-    ds = tp.measures[0]
+    ds = tp.pairs[0].ds
     vectors = []
-    for integrand in (tp.pressures[0], 1.0):
+    for integrand in (tp.pairs[0].pressure, 1.0):
         b = assemble_vector(fem.form(integrand * v[1] * ds))
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         vectors.append(b.array.reshape(-1, 2)[:, 1].copy())
@@ -374,24 +417,12 @@ def test_curved_slave_jacobian_matches_finite_differences():
     solver = DisplacementSolver(problem)
     push = fem.Function(problem.V)
     push.interpolate(lambda x: np.vstack([0.0 * x[0], -1e-4 * (x[1] > 1e-12)]))
-    x = solver.x.duplicate()
-    rnd = PETSc.Random().create(problem.comm)
-    rnd.setSeed(11)
-    x.setRandom(rnd)
-    x.shift(-0.5)
-    x.scale(2e-6)
-    x.axpy(1.0, compat.petsc_vec(push))
-    dx = x.duplicate()
-    dx.setRandom(rnd)
-    for vec in (x, dx):
-        fem_petsc.set_bc(vec, problem.bcs)
-    f0 = x.duplicate()
-    solver._residual(solver.snes, x, f0)
+    x, dx = _random_state(problem, solver, seed=11, shift=push)
     pr = problem.pairing
     active = pr.comm.allreduce(
         int(np.sum(fem.petsc.assemble_vector(fem.form(ufl.conditional(
-            ufl.gt(pr.pressures[0], 0), 1.0, 0.0) * ufl.TestFunction(problem.V)[1]
-            * pr.measures[0])).array > 0)), op=MPI.SUM)
+            ufl.gt(pr.pairs[0].pressure, 0), 1.0, 0.0) * ufl.TestFunction(problem.V)[1]
+            * pr.pairs[0].ds)).array > 0)), op=MPI.SUM)
     assert active >= 3, active
     _assert_coupled_jacobian(solver, x, dx)
     solver.destroy()
@@ -438,3 +469,42 @@ def test_nitsche_symmetry_term_stays_on_the_slave():
                                         initial=0.0)), op=MPI.MAX)
     assert master < 1e-12 * scale, master / scale
     assert slave > 1e-3 * scale, slave / scale
+
+
+@pytest.mark.serial
+def test_overlapping_bodies_are_rejected(tmp_path, capsys):
+    """Two blocks meshed 1 mm into each other: a one-line error naming the pair, exit 2.
+
+    (serial: the mesh file is written by this process; the check itself is collective.)
+    """
+    import gmsh
+
+    from contactdamage import cli
+
+    path = tmp_path / "overlap.msh"
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    occ = gmsh.model.occ
+    lower, upper = occ.addRectangle(0, 0, 0, 1, 1), occ.addRectangle(0, 0.999, 0, 1, 0.5)
+    occ.synchronize()
+    for dim, tag, name in ((2, lower, "lower"), (2, upper, "upper")):
+        gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(dim, [tag]), name)
+    for name, y, low in (("bottom", 0.0, True), ("lower_top", 1.0, True),
+                         ("upper_bottom", 0.999, False), ("top", 1.499, False)):
+        curves = [c for _, c in gmsh.model.getEntities(1)
+                  if abs(occ.getCenterOfMass(1, c)[1] - y) < 1e-6
+                  and (gmsh.model.getAdjacencies(1, c)[0][0] == lower) == low]
+        gmsh.model.setPhysicalName(1, gmsh.model.addPhysicalGroup(1, curves), name)
+    gmsh.option.setNumber("Mesh.MeshSizeMax", 0.25)
+    gmsh.model.mesh.generate(2)
+    gmsh.write(str(path))
+    gmsh.finalize()
+    text = TWO_BLOCKS.replace('generator = "two_blocks"', f'generator = "file"\npath = "{path}"')
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(text.replace("[0.0, 1.5]", "[0.0, 1.499]"))
+    assert cli.main(["run", str(scene_file), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("error: contact: the bodies of 'upper_bottom'/'lower_top' start "
+                          "overlapping by 0.001"), err
+    assert not (tmp_path / "out").exists()  # nothing is written for a rejected scene

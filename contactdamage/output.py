@@ -200,6 +200,7 @@ class ResultsWriter:
         """Close the files, write ``summary.json`` and the plots; returns the summary."""
         summary = self.summary(result, wall_time)
         profile = self.profile()
+        contact_nodes = self.contact_nodes()
         plot_data = self._gather_damage_map() if self.problem.scene.output.plots else None
         if self.xdmf is not None:
             self.xdmf.close()
@@ -210,6 +211,11 @@ class ResultsWriter:
             if profile is not None:
                 np.savetxt(self.out_dir / "profile.csv", np.column_stack(list(profile.values())),
                            delimiter=",", header=",".join(profile), comments="")
+            if contact_nodes is not None:
+                np.savetxt(self.out_dir / "contact_nodes.csv",
+                           np.column_stack(list(contact_nodes.values())), delimiter=",",
+                           fmt="%.10g",
+                           header=",".join(contact_nodes), comments="")
             if plot_data is not None:
                 from contactdamage import plots
 
@@ -240,6 +246,33 @@ class ResultsWriter:
             out[name] = self.comm.allreduce(local, op=MPI.SUM) / np.maximum(found, 1)
         out["inside"] = (found > 0).astype(float)
         return out
+
+    CONTACT_NODE_COLUMNS = ("pressure", "tangential_traction", "slip", "status", "mu_p")
+
+    def contact_nodes(self) -> dict[str, np.ndarray] | None:
+        """The slave nodes of every contact pair, final state, sorted by x (all ranks).
+
+        Columns ``interface`` (0 rigid obstacle, 1 another body), ``x``, ``y`` and
+        :attr:`CONTACT_NODE_COLUMNS` (the tangential ones 0 for a frictionless pair, as
+        ``status``: 1 stick where the pressure is positive).
+        """
+        tables = []
+        for prefix, c in self._contacts():
+            nodes = c.friction.nodal() if c.friction.active else c.nodal()
+            n = len(nodes["x"])
+            columns = {"interface": np.full(n, float(prefix == "interface")),
+                       "x": nodes["x"][:, 0], "y": nodes["x"][:, 1]}
+            for name in self.CONTACT_NODE_COLUMNS:
+                columns[name] = nodes.get(name, np.zeros(n))
+            if not c.friction.active:
+                columns["status"] = (nodes["pressure"] > 0).astype(float)
+            tables.append(columns)
+        if not tables:
+            return None
+        table = {k: np.concatenate(self.comm.allgather(np.concatenate([t[k] for t in tables])))
+                 for k in tables[0]}
+        order = np.lexsort((table["x"], table["interface"]))
+        return {k: v[order] for k, v in table.items()}
 
     def _gather_damage_map(self):
         """Owned cells' vertex coordinates and mean damage, gathered on rank 0."""

@@ -115,6 +115,20 @@ class DisplacementSolver:
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
             defaults["snes_divergence_tolerance"] = -1
         _set_from_options(self.snes, prefix, defaults)
+        self.fallback = None
+        if problem.contact is not None or problem.pairing is not None:
+            # Semismooth Newton without a line search is fast on contact, but it can
+            # oscillate when slip leaves a body held by a few sticking nodes (a near-free
+            # rigid motion; the eccentric blocks at mu = 0.1): a trust-region Newton is the
+            # second try of a step before it is cut (prefix cd_fallback_).
+            self.fallback = PETSc.SNES().create(problem.comm)
+            self.fallback.setOptionsPrefix(prefix + "fallback_")
+            self.fallback.setFunction(self._residual, self.b)
+            self.fallback.setJacobian(self._jacobian, self.A)
+            self.fallback.setTolerances(rtol=s.snes_rtol, atol=s.snes_atol, stol=0.0,
+                                        max_it=4 * s.snes_max_it)
+            _set_from_options(self.fallback, prefix + "fallback_",
+                              {**defaults, "snes_type": "newtontr"})
 
     def _residual(self, snes, x, b) -> None:
         p = self.problem
@@ -156,14 +170,26 @@ class DisplacementSolver:
         s = self.problem.scene.solver
         atol = max(s.snes_atol, s.snes_rtol * self.internal_force_norm())
         self.snes.setTolerances(atol=atol)
+        guess = self.x.copy() if self.fallback is not None else None
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
+        iterations = self.snes.getIterationNumber()
+        message = f"SNES diverged (reason {reason}) after {iterations} iterations"
+        if reason <= 0 and self.fallback is not None:
+            guess.copy(self.x)  # start again from the same guess
+            self.fallback.setTolerances(atol=atol)
+            self.fallback.solve(None, self.x)
+            reason = self.fallback.getConvergedReason()
+            iterations += self.fallback.getIterationNumber()
+            message += (f", then the trust-region fallback (reason {reason}) after "
+                        f"{self.fallback.getIterationNumber()}")
+        if guess is not None:
+            guess.destroy()
         if reason <= 0:
-            raise StepFailure(f"SNES diverged (reason {reason}) after "
-                              f"{self.snes.getIterationNumber()} iterations")
+            raise StepFailure(message)
         self.x.copy(u_vec)
         compat.scatter_forward(self.problem.u)
-        return self.snes.getIterationNumber()
+        return iterations
 
     def residual_norm(self) -> float:
         """Norm of the free-dof residual at the current ``u`` and damage."""
@@ -181,6 +207,8 @@ class DisplacementSolver:
 
     def destroy(self) -> None:
         self.snes.destroy()
+        if self.fallback is not None:
+            self.fallback.destroy()
         self.A.destroy()
         if self.A_bulk is not self.A:
             self.A_bulk.destroy()
@@ -355,6 +383,10 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 problem.restore_history()
                 u_prev.copy(u_vec)
                 compat.scatter_forward(problem.u)
+                # What the contact forms see (u_m = P u, D_cell) follows the restored state.
+                if problem.pairing is not None:
+                    problem.pairing.transfer(u_vec)
+                problem.sync_coefficients()
                 cuts_in_a_row += 1
                 total_cuts += 1
                 if cuts_in_a_row > s.max_step_cuts:

@@ -51,6 +51,30 @@ def _generate_from_size_field(gmsh, cell: str) -> None:
     gmsh.model.mesh.generate(2)
 
 
+# gmsh's arrangement of a transfinite triangle surface: its "Left" cuts each grid rectangle
+# along the diagonal from the lower right to the upper left (it leans left, slope < 0) when
+# the corners are given counter-clockwise from the lower left, as _corners does.
+ARRANGEMENTS = {"left": "Left", "right": "Right", "alternate": "Alternate"}
+
+
+def _corners(gmsh, surface: int) -> list[int]:
+    """The 4 corner points of a rectangle, counter-clockwise from the lower left.
+
+    gmsh's diagonal direction follows the order of the corners, so fix it rather than
+    depend on how the kernel numbered the points.
+    """
+    points = [tag for _, tag in gmsh.model.getBoundary([(2, surface)], recursive=True)]
+    xy = {tag: gmsh.model.getValue(0, tag, [])[:2] for tag in points}
+    xs = [p[0] for p in xy.values()]
+    ys = [p[1] for p in xy.values()]
+    x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
+
+    def nearest(x, y):
+        return min(xy, key=lambda t: (xy[t][0] - x) ** 2 + (xy[t][1] - y) ** 2)
+
+    return [nearest(x0, y0), nearest(x1, y0), nearest(x1, y1), nearest(x0, y1)]
+
+
 def _block(gmsh, g: Geometry) -> None:
     """Rectangle [0, width] x [0, height]: body ``block``; facets bottom, right, top, left."""
     occ = gmsh.model.occ
@@ -70,15 +94,19 @@ def _block(gmsh, g: Geometry) -> None:
     _physical_group(gmsh, 2, [surface], 1, "block")
     for i, name in enumerate(("bottom", "right", "top", "left"), start=1):
         _physical_group(gmsh, 1, [edges[name]], i, name)
-    if g.cell == "quadrilateral":
+    if g.cell == "quadrilateral" or g.diagonal:
         nx = max(1, round(g.width / g.mesh_size))
         ny = max(1, round(g.height / g.mesh_size))
         for name in ("bottom", "top"):
             gmsh.model.mesh.setTransfiniteCurve(edges[name], nx + 1)
         for name in ("left", "right"):
             gmsh.model.mesh.setTransfiniteCurve(edges[name], ny + 1)
-        gmsh.model.mesh.setTransfiniteSurface(surface)
-        gmsh.model.mesh.setRecombine(2, surface)
+        if g.diagonal:  # structured triangles: each grid rectangle cut along one diagonal
+            gmsh.model.mesh.setTransfiniteSurface(surface, ARRANGEMENTS[g.diagonal],
+                                                  _corners(gmsh, surface))
+        else:
+            gmsh.model.mesh.setTransfiniteSurface(surface)
+            gmsh.model.mesh.setRecombine(2, surface)
     else:
         gmsh.option.setNumber("Mesh.MeshSizeMin", g.mesh_size)
         gmsh.option.setNumber("Mesh.MeshSizeMax", g.mesh_size)
@@ -241,6 +269,10 @@ def _two_blocks(gmsh, g: Geometry) -> None:
     ``lower_divisions`` facets on the lower side (default ``upper_width / mesh_size``) and
     ``upper_divisions`` on the upper side: the same number for ``interface = "matched"``
     (coincident nodes), ``ceil(1.3 n)`` by default for ``"nonmatching"``.
+
+    With ``diagonal`` each block is a structured triangle grid (``round(height /
+    mesh_size)`` rows; the interface's divisions across, the lower block's free top keeping
+    the interface spacing) whose diagonals all lean the given way.
     """
     geo = gmsh.model.geo
     w1, h1 = g.width, g.height
@@ -280,7 +312,26 @@ def _two_blocks(gmsh, g: Geometry) -> None:
     mesh.setTransfiniteCurve(groups["lower_top"][0], n1 + 1)
     mesh.setTransfiniteCurve(ul[0], n2 + 1)
     structured = g.cell == "quadrilateral" and not tops
-    if structured:  # one transfinite quadrilateral grid per block
+    if g.diagonal:  # one transfinite triangle grid per block, diagonals leaning one way
+        m1, m2 = max(1, round(h1 / size)), max(1, round(h2 / size))
+        # The lower top's free parts keep the interface's spacing, so the bottom gets the
+        # sum of the top's divisions and the grid is (nearly) uniform in x.
+        spacing = w2 / n1
+        bottom = 0
+        for line, (a, b) in zip(lines[2:-1], zip(corners[2:-1], corners[3:], strict=True),
+                                strict=True):
+            n = n1 if line == groups["lower_top"][0] else max(1, round(abs(b[0] - a[0]) / spacing))
+            mesh.setTransfiniteCurve(line, n + 1)
+            bottom += n
+        mesh.setTransfiniteCurve(lines[0], bottom + 1)
+        mesh.setTransfiniteCurve(ul[2], n2 + 1)
+        for line, m in ((lines[1], m1), (lines[-1], m1), (ul[1], m2), (ul[3], m2)):
+            mesh.setTransfiniteCurve(line, m + 1)
+        # Explicit corners: the lower block has more than 4 points when its top is split.
+        mesh.setTransfiniteSurface(lower, ARRANGEMENTS[g.diagonal],
+                                   [pts[0], pts[1], pts[2], pts[-1]])
+        mesh.setTransfiniteSurface(upper, ARRANGEMENTS[g.diagonal], q)
+    elif structured:  # one transfinite quadrilateral grid per block
         m1, m2 = max(1, round(h1 / size)), max(1, round(h2 / size))
         mesh.setTransfiniteCurve(lines[0], n1 + 1)
         mesh.setTransfiniteCurve(ul[2], n2 + 1)

@@ -48,7 +48,9 @@ class Geometry:
     """Where the mesh comes from.
 
     ``generator`` is a built-in gmsh builder (``block``) or ``file`` (a ``.msh`` with
-    physical groups named after bodies and boundaries).
+    physical groups named after bodies and boundaries). ``diagonal`` (``"left"``,
+    ``"right"``, ``"alternate"``; empty: unstructured) makes ``block`` and ``two_blocks``
+    structured triangle meshes whose diagonals all lean that way (the mesh-alignment study).
     """
 
     generator: str = "block"
@@ -71,6 +73,7 @@ class Geometry:
     interface: str = "matched"
     lower_divisions: int = 0
     upper_divisions: int = 0
+    diagonal: str = ""
 
 
 @dataclass(frozen=True)
@@ -251,6 +254,7 @@ def _one_of(key: str, value: str, choices: tuple[str, ...]) -> None:
 
 GENERATORS = ("block", "notched_bar", "hertz", "cylinder_on_block", "two_blocks", "file")
 CELLS = ("triangle", "quadrilateral")
+DIAGONALS = ("left", "right", "alternate")
 HYPOTHESES = ("plane_stress", "plane_strain", "3d")
 REGULARISATIONS = ("local", "gradient", "integral")
 LOAD_KINDS = ("displacement", "pressure")
@@ -265,6 +269,13 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
         _positive(f"geometry.{name}", getattr(g, name))
     if g.band_width < 0:
         raise SceneError("geometry.band_width", f"must be >= 0, got {g.band_width}")
+    if g.diagonal:
+        _one_of("geometry.diagonal", g.diagonal, DIAGONALS)
+        if g.cell != "triangle":  # a diagonal splits a quadrilateral into two triangles
+            raise SceneError("geometry.diagonal", f"needs cell = 'triangle', got {g.cell!r}")
+        if g.generator not in ("block", "two_blocks"):
+            raise SceneError("geometry.diagonal", "only the block and two_blocks generators make "
+                                                  f"structured triangles, not {g.generator!r}")
     if g.generator == "notched_bar":
         if g.notch_depth >= g.height:
             raise SceneError("geometry.notch_depth", f"must be < height {g.height}")

@@ -1,0 +1,404 @@
+"""Measures of mesh alignment for damage fields given as scattered points (x, y, D).
+
+The thesis's mesh-alignment study (tables VI.3, VI.4) compares one scene on two triangle
+meshes whose diagonals lean left or right: local damage bands follow the diagonals, the
+nonlocal model weakens that. Its evidence is by eye; these functions put numbers on it:
+
+- :func:`field_difference`: two fields sampled on a common regular grid, the max and L2
+  of their difference (a left-mesh field against a right-mesh one, or against the mirror
+  image of the other: the mirror of a left mesh is a right mesh, so for a symmetric scene
+  ``D_left(x, y) = D_right(2a - x, y)`` if the mesh did not steer the damage).
+- :func:`band_orientation`: the principal direction of the D-weighted second moment of the
+  damaged points, and the ratio of the principal moments (elongation).
+- :func:`asymmetry`: ``D(x, y) - D(2a - x, y)`` of one field about the vertical axis x = a.
+
+The points are typically cell centroids with cell-mean damage: :func:`read_cell_field` gets
+them from a results folder (``fields.xdmf`` + ``fields.h5``), :func:`cell_field` from a live
+:class:`contactdamage.problem.DamageProblem`. Everything except those readers is numpy and
+scipy only, importable without DOLFINx.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import griddata
+from scipy.spatial import cKDTree
+
+
+@dataclass(frozen=True)
+class Grid:
+    """A regular grid over a rectangle and the mask of its nodes inside the sampled body.
+
+    Attributes:
+        x: Node abscissae, (nx,).
+        y: Node ordinates, (ny,).
+        inside: Nodes close enough to a sample point to count as inside, (ny, nx).
+        weights: Trapezoidal area weights of the nodes (0 outside), (ny, nx).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    inside: np.ndarray
+    weights: np.ndarray
+
+    @property
+    def area(self) -> float:
+        """Area covered by the inside nodes (trapezoidal rule)."""
+        return float(self.weights.sum())
+
+
+@dataclass(frozen=True)
+class Difference:
+    """Norms of a difference field on a grid.
+
+    Attributes:
+        max: Largest absolute difference at an inside node.
+        l2: ``sqrt(∫ diff² dA)`` (trapezoidal rule over the inside nodes).
+        rms: ``l2 / sqrt(area)``: the L2 norm relative to the area, in units of D.
+        area: The area integrated over.
+    """
+
+    max: float
+    l2: float
+    rms: float
+    area: float
+
+
+@dataclass(frozen=True)
+class BandOrientation:
+    """Principal axes of the weighted second moment of a damage band.
+
+    Attributes:
+        angle: Direction of the major axis in degrees, in [0, 180) from the +x axis.
+        ratio: Major over minor principal moment (inf for points on a line): 1 for an
+            isotropic spot, large for a long thin band.
+        centroid: Weighted centroid (x, y).
+        moments: Principal moments (major, minor), in m².
+        count: Number of points above the threshold.
+    """
+
+    angle: float
+    ratio: float
+    centroid: np.ndarray
+    moments: tuple[float, float]
+    count: int
+
+
+def _as_points(points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=float)
+    if points.ndim != 2 or points.shape[1] < 2:
+        raise ValueError(f"expected points of shape (n, 2), got {points.shape}")
+    return points[:, :2]
+
+
+def _trapezoid_weights(t: np.ndarray) -> np.ndarray:
+    w = np.zeros_like(t)
+    dt = np.diff(t)
+    w[:-1] += 0.5 * dt
+    w[1:] += 0.5 * dt
+    return w
+
+
+def make_grid(bounds: tuple[float, float, float, float], n: int, *points: np.ndarray,
+              reach: float | None = None) -> Grid:
+    """A regular grid over ``bounds = (xmin, ymin, xmax, ymax)``, masked to the sampled body.
+
+    A node is inside when a point of *every* given set is within ``reach`` of it (default
+    twice the median nearest-neighbour distance of the first set): this drops the parts of
+    the bounding box that no body covers (beside a narrower upper block, say), which a
+    linear interpolant over the convex hull would fill in.
+
+    Args:
+        bounds: The rectangle.
+        n: Nodes along the longer side; the other side gets as many as keep the spacing.
+        points: Sample point sets, (n_i, 2) each.
+        reach: Largest distance from a node to the nearest sample (m).
+    """
+    xmin, ymin, xmax, ymax = bounds
+    h = max(xmax - xmin, ymax - ymin) / (n - 1)
+    x = np.linspace(xmin, xmax, max(2, round((xmax - xmin) / h) + 1))
+    y = np.linspace(ymin, ymax, max(2, round((ymax - ymin) / h) + 1))
+    X, Y = np.meshgrid(x, y)
+    nodes = np.column_stack([X.ravel(), Y.ravel()])
+    inside = np.ones(len(nodes), dtype=bool)
+    if points:
+        if reach is None:
+            first = _as_points(points[0])
+            d, _ = cKDTree(first).query(first, k=2)
+            reach = 2.0 * float(np.median(d[:, 1]))
+        for p in points:
+            d, _ = cKDTree(_as_points(p)).query(nodes)
+            inside &= d <= reach
+    inside = inside.reshape(X.shape)
+    weights = np.outer(_trapezoid_weights(y), _trapezoid_weights(x)) * inside
+    return Grid(x, y, inside, weights)
+
+
+def sample(points: np.ndarray, values: np.ndarray, grid: Grid, method: str = "linear",
+           mirror_about: float | None = None) -> np.ndarray:
+    """Scattered values sampled at the grid nodes, (ny, nx); NaN outside the grid's mask.
+
+    ``"linear"`` interpolates on the Delaunay triangulation of the points and falls back to
+    the nearest point outside their convex hull (the band of nodes between the outer
+    centroids and the boundary); ``"nearest"`` takes the nearest point everywhere.
+
+    Args:
+        points: Sample points, (n, 2).
+        values: Values at the points, (n,).
+        grid: The grid.
+        method: ``"linear"`` or ``"nearest"``.
+        mirror_about: Sample ``D(2a - x, y)`` instead of ``D(x, y)``, with a = this.
+    """
+    points = _as_points(points)
+    values = np.asarray(values, dtype=float).ravel()
+    X, Y = np.meshgrid(grid.x, grid.y)
+    if mirror_about is not None:
+        X = 2.0 * mirror_about - X
+    nodes = np.column_stack([X.ravel(), Y.ravel()])
+    if method not in ("linear", "nearest"):
+        raise ValueError(f"method must be 'linear' or 'nearest', got {method!r}")
+    out = griddata(points, values, nodes, method=method)
+    missing = np.isnan(out)
+    if missing.any():
+        out[missing] = griddata(points, values, nodes[missing], method="nearest")
+    out = out.reshape(X.shape)
+    out[~grid.inside] = np.nan
+    return out
+
+
+def _norms(diff: np.ndarray, grid: Grid) -> Difference:
+    diff = np.where(grid.inside, diff, 0.0)
+    area = grid.area
+    l2 = float(np.sqrt(np.sum(grid.weights * diff**2)))
+    return Difference(max=float(np.max(np.abs(diff), initial=0.0)), l2=l2,
+                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area)
+
+
+def _bounds(*points: np.ndarray) -> tuple[float, float, float, float]:
+    allp = np.concatenate([_as_points(p) for p in points])
+    return (*allp.min(axis=0), *allp.max(axis=0))
+
+
+def field_difference(points_a: np.ndarray, values_a: np.ndarray, points_b: np.ndarray,
+                     values_b: np.ndarray, n: int = 201, method: str = "linear",
+                     bounds: tuple[float, float, float, float] | None = None,
+                     mirror_b_about: float | None = None) -> Difference:
+    """The difference of two scattered fields on a common regular grid.
+
+    Args:
+        points_a, values_a: The first field.
+        points_b, values_b: The second field (on another mesh, say).
+        n: Grid nodes along the longer side of the bounding box.
+        method: ``"linear"`` or ``"nearest"`` (see :func:`sample`).
+        bounds: The grid's rectangle (default: the bounding box of both point sets).
+        mirror_b_about: Compare ``a(x, y)`` with ``b(2c - x, y)``, c = this (a left mesh
+            against a right one of a symmetric scene).
+
+    Returns:
+        Max, L2 and RMS (L2 over the square root of the area) of ``a - b``.
+    """
+    pb = _as_points(points_b)
+    if mirror_b_about is not None:  # the mask must see b where it is sampled: mirrored
+        pb = pb.copy()
+        pb[:, 0] = 2.0 * mirror_b_about - pb[:, 0]
+    grid = make_grid(bounds or _bounds(points_a, pb), n, points_a, pb)
+    a = sample(points_a, values_a, grid, method)
+    b = sample(points_b, values_b, grid, method, mirror_about=mirror_b_about)
+    return _norms(a - b, grid)
+
+
+def asymmetry(points: np.ndarray, values: np.ndarray, axis: float, n: int = 201,
+              method: str = "linear") -> Difference:
+    """Left-right asymmetry ``D(x, y) - D(2 axis - x, y)`` of one field.
+
+    The grid covers the largest strip ``|x - axis| <= half`` of the points' bounding box,
+    with nodes symmetric about the axis, so a mirrored node is a node.
+
+    Args:
+        points, values: The field.
+        axis: Abscissa a of the vertical mirror axis x = a.
+        n: Grid nodes along the longer side of the strip.
+        method: ``"linear"`` or ``"nearest"``.
+    """
+    points = _as_points(points)
+    xmin, ymin, xmax, ymax = _bounds(points)
+    half = min(axis - xmin, xmax - axis)
+    if half <= 0:
+        raise ValueError(f"the axis x = {axis} is outside the points' range [{xmin}, {xmax}]")
+    mirrored = points.copy()
+    mirrored[:, 0] = 2.0 * axis - mirrored[:, 0]
+    grid = make_grid((axis - half, ymin, axis + half, ymax), n, points, mirrored)
+    x = grid.x
+    if not np.allclose(x + x[::-1], 2.0 * axis, rtol=0.0, atol=1e-12 * max(half, 1.0)):
+        raise AssertionError("grid not symmetric")  # pragma: no cover - by construction
+    field = sample(points, values, grid, method)
+    return _norms(field - field[:, ::-1], grid)
+
+
+def band_orientation(points: np.ndarray, values: np.ndarray, threshold: float = 0.0,
+                     areas: np.ndarray | None = None) -> BandOrientation:
+    """Principal direction of the D-weighted second moment of the points with D > threshold.
+
+    The weight of a point is ``D`` (times its cell's area when ``areas`` is given, which a
+    mesh of uneven cells needs: the moment is then the integral of D over the band). The
+    major axis of ``M = Σ w (x - c)(x - c)ᵀ / Σ w`` is the band's direction.
+
+    Args:
+        points: (n, 2).
+        values: D at the points, (n,).
+        threshold: Only points with D above it count.
+        areas: Cell areas, (n,), or None for equal weights.
+
+    Raises:
+        ValueError: Fewer than 2 points are above the threshold.
+    """
+    points = _as_points(points)
+    values = np.asarray(values, dtype=float).ravel()
+    keep = values > threshold
+    if np.count_nonzero(keep) < 2:
+        raise ValueError(f"fewer than 2 points have D > {threshold}")
+    w = values[keep] * (np.asarray(areas, dtype=float).ravel()[keep] if areas is not None
+                        else 1.0)
+    p = points[keep]
+    c = (w[:, None] * p).sum(axis=0) / w.sum()
+    r = p - c
+    M = np.einsum("n,ni,nj->ij", w, r, r) / w.sum()
+    eigenvalues, vectors = np.linalg.eigh(M)  # ascending
+    major = vectors[:, 1]
+    angle = float(np.degrees(np.arctan2(major[1], major[0]))) % 180.0
+    minor_moment = float(eigenvalues[0])
+    ratio = float(eigenvalues[1] / minor_moment) if minor_moment > 0 else np.inf
+    return BandOrientation(angle=angle if angle < 180.0 - 1e-12 else 0.0, ratio=ratio,
+                           centroid=c, moments=(float(eigenvalues[1]), minor_moment),
+                           count=int(np.count_nonzero(keep)))
+
+
+def mirror(points: np.ndarray, axis: float) -> np.ndarray:
+    """The points mirrored about the vertical axis x = axis."""
+    out = _as_points(points).copy()
+    out[:, 0] = 2.0 * axis - out[:, 0]
+    return out
+
+
+# --- cell fields from a results folder or a live problem ---------------------------------------
+
+
+@dataclass(frozen=True)
+class CellField:
+    """Cell centroids, areas and one cell-mean field (DG0).
+
+    Attributes:
+        centroids: (n, 2).
+        areas: Cell areas (m²), (n,).
+        values: The field, (n,).
+        time: Load factor of the step it was written at (NaN for a live problem).
+    """
+
+    centroids: np.ndarray
+    areas: np.ndarray
+    values: np.ndarray
+    time: float
+
+
+def _cell_geometry(x: np.ndarray, cells: np.ndarray,
+                   tensor_product: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids and areas of triangles or quadrilaterals.
+
+    Quadrilateral vertices go around the cell (XDMF's order), or in DOLFINx's
+    tensor-product order (0, 1, 3, 2 around) with ``tensor_product``.
+    """
+    p = x[cells][:, :, :2]
+    if cells.shape[1] == 4 and tensor_product:
+        p = p[:, [0, 1, 3, 2]]
+    # Shoelace formula: area and area centroid of each polygon.
+    q = np.roll(p, -1, axis=1)
+    cross = p[:, :, 0] * q[:, :, 1] - q[:, :, 0] * p[:, :, 1]
+    signed = 0.5 * cross.sum(axis=1)
+    centroid = ((p + q) * cross[:, :, None]).sum(axis=1) / (6.0 * signed[:, None])
+    return centroid, np.abs(signed)
+
+
+def read_cell_field(folder: str | Path, name: str = "D", time: float | None = None) -> CellField:
+    """A DG0 field of a results folder's ``fields.xdmf`` at one written step.
+
+    ``output.py`` writes the cell means of D and the stresses as cell-centred XDMF
+    attributes, in the order of the cells of the written topology (the whole mesh, also
+    from a parallel run). Reads with h5py; needs no DOLFINx.
+
+    Args:
+        folder: The results folder.
+        name: The field (``D``, ``D_t``, ``sigma_yy``, ...).
+        time: Load factor of the step; None: the last one written.
+
+    Raises:
+        KeyError: No such cell field, or no step at that time.
+    """
+    import h5py
+
+    folder = Path(folder)
+    root = ET.parse(folder / "fields.xdmf").getroot()
+    domain = root.find("Domain")
+    steps = []
+    for collection in domain.findall("Grid"):
+        if collection.get("Name") != name or collection.get("GridType") != "Collection":
+            continue
+        for grid in collection.findall("Grid"):
+            attribute = grid.find("Attribute")
+            if attribute is None or attribute.get("Center") != "Cell":
+                continue
+            steps.append((float(grid.find("Time").get("Value")),
+                          attribute.find("DataItem").text.strip()))
+    if not steps:
+        raise KeyError(f"no cell field {name!r} in {folder / 'fields.xdmf'}")
+    if time is None:
+        t, item = steps[-1]
+    else:
+        t, item = min(steps, key=lambda s: abs(s[0] - time))
+        if abs(t - time) > 1e-9 * max(1.0, abs(time)):
+            raise KeyError(f"no step of {name!r} at load factor {time} "
+                           f"(written: {[s[0] for s in steps]})")
+    mesh = domain.find("Grid")
+    topology_item = mesh.find("Topology/DataItem").text.strip()
+    geometry_item = mesh.find("Geometry/DataItem").text.strip()
+
+    def dataset(item: str) -> np.ndarray:
+        file, path = item.split(":", 1)
+        with h5py.File(folder / file, "r") as f:
+            return np.asarray(f[path])
+
+    cells = dataset(topology_item).astype(np.int64)
+    x = dataset(geometry_item)
+    centroids, areas = _cell_geometry(x, cells)
+    values = dataset(item).reshape(-1)
+    if len(values) != len(cells):
+        raise KeyError(f"{name!r} has {len(values)} values for {len(cells)} cells")
+    return CellField(centroids, areas, values, t)
+
+
+def cell_field(problem, values: np.ndarray | None = None) -> CellField:
+    """Centroids, areas and cell means of a quadrature field of a live problem, all ranks.
+
+    Args:
+        problem: A :class:`contactdamage.problem.DamageProblem`.
+        values: Values at the quadrature points (default: the committed damage D).
+
+    Returns:
+        The owned cells of every rank, gathered on every rank.
+    """
+    from contactdamage import compat
+
+    msh = problem.mesh
+    owned = msh.topology.index_map(msh.topology.dim).size_local
+    values = problem.committed.D if values is None else values
+    weights = problem.qweights / problem.qweights.sum()
+    means = (values.reshape(-1, problem.nq) @ weights)[:owned]
+    ncorners = 4 if msh.topology.cell_name() == "quadrilateral" else 3
+    cells = compat.geometry_dofmap(msh)[:owned, :ncorners]
+    centroids, areas = _cell_geometry(msh.geometry.x, cells, tensor_product=True)
+    comm = problem.comm
+    gathered = [np.concatenate(comm.allgather(a)) for a in (centroids, areas, means)]
+    return CellField(*gathered, time=float("nan"))

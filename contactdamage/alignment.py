@@ -186,29 +186,64 @@ def _bounds(*points: np.ndarray) -> tuple[float, float, float, float]:
 def field_difference(points_a: np.ndarray, values_a: np.ndarray, points_b: np.ndarray,
                      values_b: np.ndarray, n: int = 201, method: str = "linear",
                      bounds: tuple[float, float, float, float] | None = None,
-                     mirror_b_about: float | None = None) -> Difference:
-    """The difference of two scattered fields on a common regular grid.
+                     mirror_b_about: float | None = None,
+                     areas: np.ndarray | None = None) -> Difference:
+    """The difference of two scattered fields on a common regular grid, or point by point.
+
+    ``method = "matched"`` compares the values at coincident points (b's points, mirrored if
+    asked, must coincide with a's to 1e-9 of the extent): a left mesh against the mirror
+    image of a right mesh. Use it there rather than ``"linear"``: the centroids of a
+    structured mesh are co-circular four by four, so their Delaunay triangulation is decided
+    by rounding, and two copies of the same points (one mirrored) get different
+    triangulations whose interpolants of rough cell data differ by up to the jump of D
+    between neighbouring cells (0.49 measured on a local damage band, where the data
+    differed by 3.5e-4).
 
     Args:
         points_a, values_a: The first field.
         points_b, values_b: The second field (on another mesh, say).
         n: Grid nodes along the longer side of the bounding box.
-        method: ``"linear"`` or ``"nearest"`` (see :func:`sample`).
+        method: ``"linear"``, ``"nearest"`` (see :func:`sample`) or ``"matched"``.
         bounds: The grid's rectangle (default: the bounding box of both point sets).
         mirror_b_about: Compare ``a(x, y)`` with ``b(2c - x, y)``, c = this (a left mesh
             against a right one of a symmetric scene).
+        areas: ``"matched"`` only: a's cell areas, the weights of the L2 norm (default:
+            the bounding box's area shared equally).
 
     Returns:
         Max, L2 and RMS (L2 over the square root of the area) of ``a - b``.
+
+    Raises:
+        ValueError: ``"matched"`` with point sets that do not coincide.
     """
     pb = _as_points(points_b)
     if mirror_b_about is not None:  # the mask must see b where it is sampled: mirrored
         pb = pb.copy()
         pb[:, 0] = 2.0 * mirror_b_about - pb[:, 0]
+    if method == "matched":
+        return _matched_difference(_as_points(points_a), np.asarray(values_a, dtype=float),
+                                   pb, np.asarray(values_b, dtype=float), areas)
     grid = make_grid(bounds or _bounds(points_a, pb), n, points_a, pb)
     a = sample(points_a, values_a, grid, method)
     b = sample(points_b, values_b, grid, method, mirror_about=mirror_b_about)
     return _norms(a - b, grid)
+
+
+def _matched_difference(pa: np.ndarray, va: np.ndarray, pb: np.ndarray, vb: np.ndarray,
+                        areas: np.ndarray | None) -> Difference:
+    xmin, ymin, xmax, ymax = _bounds(pa, pb)
+    tol = 1e-9 * np.hypot(xmax - xmin, ymax - ymin)
+    distance, index = cKDTree(pb).query(pa)
+    if len(pa) != len(pb) or np.max(distance, initial=0.0) > tol:
+        raise ValueError("method 'matched' needs coincident point sets (largest distance "
+                         f"{np.max(distance, initial=0.0):.3g}, {len(pa)} and {len(pb)} points)")
+    diff = va.ravel() - vb.ravel()[index]
+    w = (np.asarray(areas, dtype=float).ravel() if areas is not None
+         else np.full(len(pa), (xmax - xmin) * (ymax - ymin) / len(pa)))
+    area = float(w.sum())
+    l2 = float(np.sqrt(np.sum(w * diff**2)))
+    return Difference(max=float(np.max(np.abs(diff), initial=0.0)), l2=l2,
+                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area)
 
 
 def asymmetry(points: np.ndarray, values: np.ndarray, axis: float, n: int = 201,

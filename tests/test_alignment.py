@@ -227,3 +227,33 @@ def test_cell_field_of_a_real_run(shared_tmp, overrides):
     assert np.all((read.centroids > 0) & (read.centroids < 1))
     sym = al.asymmetry(read.centroids, read.values, axis=0.5)
     assert np.isfinite(sym.rms)
+
+
+def left_grid_centroids(nx=20, ny=10, width=2.0, height=1.0):
+    """Centroids and areas of a structured triangle grid whose diagonals lean left."""
+    hx, hy = width / nx, height / ny
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny))
+    x0, y0 = (i * hx).ravel(), (j * hy).ravel()
+    # Each rectangle cut from its lower right to its upper left corner.
+    lower = np.column_stack([x0 + 2 * hx / 3, y0 + hy / 3])
+    upper = np.column_stack([x0 + hx / 3, y0 + 2 * hy / 3])
+    return np.vstack([lower, upper]), np.full(2 * nx * ny, 0.5 * hx * hy)
+
+
+def test_matched_difference_of_mirror_meshes():
+    """The mirror image of a left grid is a right grid: its centroids are the left grid's
+    mirrored. A left-mesh field against the mirrored right-mesh field is compared point by
+    point: 0 for mirror-image data, whatever its roughness; a known offset gives its norms."""
+    p, areas = left_grid_centroids()
+    rng = np.random.default_rng(3)
+    D = rng.random(len(p))  # rough cell data
+    right_points = al.mirror(p, 1.0)  # the centroids of the mirrored (right) grid
+    same = al.field_difference(p, D, right_points, D, mirror_b_about=1.0, method="matched",
+                               areas=areas)
+    assert same.max == 0.0 and same.area == pytest.approx(2.0, rel=1e-12)
+    off = al.field_difference(p, D + 0.1, right_points, D, mirror_b_about=1.0,
+                              method="matched", areas=areas)
+    assert off.max == pytest.approx(0.1, rel=1e-12)
+    assert off.rms == pytest.approx(0.1, rel=1e-12)
+    with pytest.raises(ValueError, match="coincident"):
+        al.field_difference(p, D, right_points, D, method="matched")  # not mirrored back

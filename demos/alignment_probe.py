@@ -16,9 +16,8 @@ tolerance). Writes ``docs/results/alignment_probe.md``.
 
 import argparse
 import logging
+import tomllib
 from pathlib import Path
-
-import numpy as np
 
 from mpi4py import MPI
 
@@ -67,8 +66,6 @@ gamma = 100.0
 
 
 def scene(model: str, diagonal: str, mesh_size: float, value: float, steps: int):
-    import tomllib
-
     data = tomllib.loads(SCENE)
     data["geometry"].update(diagonal=diagonal, mesh_size=mesh_size)
     data["model"]["regularisation"] = model
@@ -79,8 +76,7 @@ def scene(model: str, diagonal: str, mesh_size: float, value: float, steps: int)
 
 def halves(field: al.CellField, threshold: float) -> list[str]:
     out = []
-    for name, side in (("x < 0.5", field.centroids[:, 0] < 0.5),
-                       ("x > 0.5", field.centroids[:, 0] > 0.5)):
+    for side in (field.centroids[:, 0] < 0.5, field.centroids[:, 0] > 0.5):
         try:
             o = al.band_orientation(field.centroids[side], field.values[side], threshold,
                                     field.areas[side])

@@ -136,8 +136,9 @@ def main() -> None:
         "The scene is symmetric about x = 0.5, so the asymmetry of D about it "
         "(`alignment.asymmetry`, nearest-point sampling on a 201-node grid) is the mesh's "
         "doing; its max is not shown: nearest sampling of a field that jumps from cell to "
-        "cell makes it the largest such jump. The zones are the principal axis of the D-weighted second moment of the "
-        "cells with D above the threshold in each half (0° = horizontal). The last column "
+        "cell makes it the largest such jump. The zones are the principal axis of the "
+        "D-weighted second moment of the cells with D above the threshold in each half "
+        "(0° = horizontal). The last column "
         "compares the left mesh's field with the mirror image of the right mesh's, cell by "
         "cell: the mirror of a left mesh is a right mesh, so it vanishes up to the solver's "
         "tolerance, which checks the pipeline, not the physics.",

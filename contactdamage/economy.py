@@ -69,8 +69,8 @@ def inventory(problem) -> dict:
     (the object's class name or ``"none"``), ``nonlocal_dofs`` (gradient field dofs, or
     integral points; 0 for a local model), ``nonlocal_nonzeros`` (integral weights),
     ``rigid_pairs``, ``two_body_pairs``, ``friction_pairs``, ``friction_terms``
-    (bool: friction terms in the residual), ``friction_object`` (the friction bookkeeping
-    exists, terms or not), ``nonlocal_fields`` (the problem holds ε̃ and ε̄ as Quadrature
+    (bool: friction terms in the residual), ``friction_fields`` (the friction history fields
+    u_n and the stretch exist: only with friction terms), ``nonlocal_fields`` (the problem holds ε̃ and ε̄ as Quadrature
     functions), ``damage_tangent`` (Newton's dD/dε field), ``forms`` (compiled forms held
     by the problem and its parts), ``forms_by_part``.
     """
@@ -101,7 +101,7 @@ def inventory(problem) -> dict:
         "two_body_pairs": len(pairing.entries) if pairing is not None else 0,
         "friction_pairs": len(friction.pairs) if friction is not None else 0,
         "friction_terms": bool(friction is not None and friction.active),
-        "friction_object": friction is not None,
+        "friction_fields": friction is not None and friction.u_committed is not None,
         "nonlocal_fields": hasattr(problem, "nonlocal_strain"),
         "damage_tangent": hasattr(problem, "G"),
         "forms": sum(by_part.values()),

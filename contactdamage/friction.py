@@ -85,12 +85,12 @@ class Friction:
         self.mesh = contact.mesh
         self.comm = contact.comm
         self.gdim = contact.gdim
-        self.u_committed = fem.Function(p.V, name="u_committed")
+        # The history fields exist only once a pair with friction is added (_allocate): a
+        # frictionless contact carries none of this.
+        self.u_committed = None
         self.load_committed = fem.Constant(self.mesh, PETSc.ScalarType(0.0))
-        # Penalty: the committed elastic stretch of the tangential spring, one nodal field
-        # per component on the slave nodes (Lagrange of the displacement's degree).
-        self.S = compat.scalar_space(self.mesh, "CG", p.scene.model.degree)
-        self.stretch = [fem.Function(self.S, name=f"stretch_{i}") for i in range(self.gdim)]
+        self.S = None
+        self.stretch: list[fem.Function] = []
         self._stretch_terms = []  # UFL -t_T / k of the penalty pairs, per component
         self.pairs = []  # the pairs with friction
         # Two bodies: (committed copy, live field) of the counterpart's displacement at the
@@ -102,6 +102,17 @@ class Friction:
     @property
     def active(self) -> bool:
         return bool(self.pairs)
+
+    def _allocate(self) -> None:
+        """The committed displacement u_n and, for penalty, the committed elastic stretch of
+        the tangential spring: one nodal field per component on the slave nodes (Lagrange of
+        the displacement's degree)."""
+        if self.u_committed is not None:
+            return
+        p = self.problem
+        self.u_committed = fem.Function(p.V, name="u_committed")
+        self.S = compat.scalar_space(self.mesh, "CG", p.scene.model.degree)
+        self.stretch = [fem.Function(self.S, name=f"stretch_{i}") for i in range(self.gdim)]
 
     def obstacle_step(self, obstacle):
         """The rigid obstacle's displacement since the last converged step (UFL vector)."""
@@ -130,6 +141,7 @@ class Friction:
         Sets ``pair.tangential_traction`` (UFL vector ``t_T``), ``pair.slip`` (``du_T``),
         ``pair.trial_excess`` (``|trial| - mu p``, > 0 where slipping) and ``pair.mu_p``.
         """
+        self._allocate()
         p = self.problem
         u, t = p.u, p.thickness
         v = ufl.TestFunction(p.V)
@@ -188,6 +200,8 @@ class Friction:
                                    for i in range(self.gdim)]
 
     def _history_fields(self) -> list[fem.Function]:
+        if not self.active:
+            return []
         return [self.u_committed, *self.stretch, *(c for c, _ in self.references)]
 
     def _state(self):
@@ -235,6 +249,8 @@ class Friction:
         The state the step started from is kept for the sensors, which are read after the
         commit and report the step's slip increment and traction (see :meth:`_as_stepped`).
         """
+        if not self.active:
+            return
         self._step_start = self._state()
         if self._stretch_forms is not None:
             # The spring's stretch -t_T / k at the converged state, a lumped nodal

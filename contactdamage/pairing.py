@@ -345,8 +345,10 @@ class TwoBodyContact:
         # Friction: the slip is relative to the master's points, u_m = P u, since the last
         # converged step (u_m committed with u_n; see contactdamage.friction).
         self.friction = friction.Friction(self)
-        self.u_m_committed = fem.Function(V, name="master_displacement_committed")
-        self.friction.references.append((self.u_m_committed, self.u_m))
+        self.u_m_committed = None
+        if any(c.friction > 0 for _, c in self.entries):
+            self.u_m_committed = fem.Function(V, name="master_displacement_committed")
+            self.friction.references.append((self.u_m_committed, self.u_m))
         terms, slave_terms = [], []
         self.pairs = []
         for (i, c), normal in zip(self.entries, self.normals, strict=True):
@@ -520,8 +522,9 @@ class TwoBodyContact:
 
     def commit(self) -> None:
         """A step converged: commit the friction history (``u_n`` and ``P u_n``)."""
-        self.transfer(compat.petsc_vec(self.problem.u))
-        self.friction.commit()
+        if self.friction.active:
+            self.transfer(compat.petsc_vec(self.problem.u))
+            self.friction.commit()
 
     def nodal(self) -> dict[str, np.ndarray]:
         """Pressure, trial pressure and gap at the owned slave nodes (as

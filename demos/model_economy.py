@@ -30,7 +30,7 @@ from contactdamage.solver import run_load_steps
 
 COLUMNS = ["case", "regularisation", "displacement_dofs", "cells", "quadrature_points",
            "nonlocal_dofs", "nonlocal_nonzeros", "rigid_pairs", "two_body_pairs",
-           "friction_terms", "friction_object", "damage_tangent", "forms", "forms_by_part",
+           "friction_terms", "friction_fields", "damage_tangent", "forms", "forms_by_part",
            "first_build_s", "build_s", "run_steps", "run_s", "converged", "D_max", "overrides"]
 
 
@@ -94,10 +94,10 @@ def markdown(rows: list[dict], comm_size: int, full: bool) -> str:
 
     shown = ["case", "regularisation", "displacement_dofs", "quadrature_points",
              "nonlocal_dofs", "nonlocal_nonzeros", "rigid_pairs", "two_body_pairs",
-             "friction_terms", "friction_object", "damage_tangent", "forms", "first_build_s",
+             "friction_terms", "friction_fields", "damage_tangent", "forms", "first_build_s",
              "build_s", "run_steps", "run_s", "D_max"]
     heads = ["case", "nonlocal", "u dofs", "q points", "nonlocal dofs", "integral weights",
-             "rigid pairs", "two-body pairs", "friction terms", "friction object",
+             "rigid pairs", "two-body pairs", "friction terms", "friction fields",
              "damage tangent", "forms", "1st build (s)", "build (s)", "steps", "run (s)",
              "D_max"]
     lines = [
@@ -107,9 +107,9 @@ def markdown(rows: list[dict], comm_size: int, full: bool) -> str:
         f"({'the scenes’ own meshes' if full else 'quick meshes'}, {comm_size} MPI rank(s)). "
         "`forms` counts the compiled forms held by the problem and its parts (by part in "
         "the CSV); `nonlocal dofs` is the gradient field's CG1 dofs or the integral model's "
-        "points (`integral weights`: the nonzeros of its weight matrix); `friction object`: "
-        "the friction bookkeeping of a rigid contact exists (it does even at μ = 0, with no "
-        "terms and no forms); `1st build` includes compiling the forms unless they are "
+        "points (`integral weights`: the nonzeros of its weight matrix); `friction fields`: "
+        "the friction history (u_n, the stretch) is allocated (only where some μ > 0); "
+        "`1st build` includes compiling the forms unless they are "
         "cached, `build` is the same build again; `run` is the scene's first two nominal "
         "load steps (the load scaled to 2/steps). Times from one run on this machine.",
         "",

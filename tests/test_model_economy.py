@@ -50,6 +50,7 @@ def test_only_the_declared_physics_is_built(built, label):
     # Friction terms only where some mu > 0; none, and no friction forms, at mu = 0.
     frictional = [c for c in rigid if c.friction > 0]
     assert inv["friction_terms"] == bool(frictional)
+    assert inv["friction_fields"] == bool(frictional)  # no u_n or stretch fields at mu = 0
     assert inv["friction_pairs"] == len(frictional)
     if problem.contact is not None and not frictional:
         assert inv["forms_by_part"]["friction"] == 0

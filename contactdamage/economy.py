@@ -69,9 +69,9 @@ def inventory(problem) -> dict:
     (the object's class name or ``"none"``), ``nonlocal_dofs`` (gradient field dofs, or
     integral points; 0 for a local model), ``nonlocal_nonzeros`` (integral weights),
     ``rigid_pairs``, ``two_body_pairs``, ``friction_pairs``, ``friction_terms``
-    (bool: friction terms in the residual), ``friction_fields`` (the friction history fields
-    u_n and the stretch exist: only with friction terms), ``nonlocal_fields`` (the problem holds ε̃ and ε̄ as Quadrature
-    functions), ``damage_tangent`` (Newton's dD/dε field), ``forms`` (compiled forms held
+    (bool: friction terms in the residual), ``friction_fields`` (the friction history
+    fields u_n and the stretch exist: only with friction terms), ``nonlocal_fields`` (the
+    problem holds ε̃ and ε̄ as Quadrature functions), ``damage_tangent`` (Newton's dD/dε field), ``forms`` (compiled forms held
     by the problem and its parts), ``forms_by_part``.
     """
     msh = problem.mesh

@@ -71,8 +71,8 @@ def inventory(problem) -> dict:
     ``rigid_pairs``, ``two_body_pairs``, ``friction_pairs``, ``friction_terms``
     (bool: friction terms in the residual), ``friction_fields`` (the friction history
     fields u_n and the stretch exist: only with friction terms), ``nonlocal_fields`` (the
-    problem holds ε̃ and ε̄ as Quadrature functions), ``damage_tangent`` (Newton's dD/dε field), ``forms`` (compiled forms held
-    by the problem and its parts), ``forms_by_part``.
+    problem holds ε̃ and ε̄ as Quadrature functions), ``damage_tangent`` (Newton's dD/dε
+    field), ``forms`` (compiled forms held by the problem and its parts), ``forms_by_part``.
     """
     msh = problem.mesh
     cells = msh.topology.index_map(msh.topology.dim).size_global

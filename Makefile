@@ -32,7 +32,19 @@ $(VENV)/.installed: pyproject.toml | apt
 	touch $@
 
 demo: setup
+	$(PY) demos/friction_sweep.py --out results/friction_sweep
+
+# Every demo, refreshing the tables and figures under docs/results/ (tens of minutes).
+demos: setup
 	$(PY) demos/block_compression.py --out results/block_compression
+	$(PY) demos/block_compression.py --tension --out results/block_tension
+	$(PY) demos/friction_sweep.py --out results/friction_sweep
+	$(PY) demos/mindlin.py --fine-size 2.5e-4 --profile
+	$(PY) demos/mindlin.py --rigid --frictionless-normal-stage --approach 4.5e-4 --shift 1.7e-4
+	$(PY) demos/hertz.py
+	$(PY) demos/model_economy.py
+	$(PY) demos/alignment_probe.py
+	$(PY) demos/objectivity.py
 
 test: test-serial test-mpi
 

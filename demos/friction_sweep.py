@@ -71,8 +71,8 @@ for model in args.models:
             "von_mises_MPa": summary["von_mises_max"] / 1e6,
             # Sliding zone: the interface length in slip, and how far in from each edge.
             "interface_slip_m": summary["interface_width"] - summary["interface_stick_width"],
-            "slip_left_to_m": max(slipping[slipping < centre], default=np.nan),
-            "slip_right_from_m": min(slipping[slipping > centre], default=np.nan),
+            "slip_left_to_m": max(slipping[slipping < centre], default=None),
+            "slip_right_from_m": min(slipping[slipping > centre], default=None),
             "base_slip_m": summary["contact_width"] - summary["stick_width"],
             "wall_time_s": summary["wall_time_s"],
             "thesis_converged": "no" if thesis is None else f"iteration {thesis[0]}",

@@ -167,6 +167,12 @@ def _hertz(gmsh, g: Geometry) -> None:
     ``y <= radius``, for tangential loads, which break the symmetry): ``contact`` is then
     the whole arc, ``top`` the flat cut from ``-radius`` to ``radius``, and there is no
     ``symmetry`` group.
+
+    With ``strip_width > 0`` (the quarter disk only) a bearing strip is meshed apart under
+    the contact point: body ``strip``, the rectangle ``[0, strip_width / 2] x
+    [-strip_thickness, 0]`` (half of it: the quarter model), with facets ``strip_top``,
+    ``strip_bottom``, ``strip_side`` and ``strip_symmetry`` (x = 0). The arc is split where
+    the strip ends: ``contact`` is the part over the strip, ``free`` the rest.
     """
     occ = gmsh.model.occ
     r = g.radius
@@ -178,6 +184,22 @@ def _hertz(gmsh, g: Geometry) -> None:
         top = occ.addLine(right, left)
         surface = occ.addPlaneSurface([occ.addCurveLoop([arcs[0], arcs[1], top])])
         groups = (("contact", arcs), ("top", [top]))
+    elif g.strip_width > 0:  # the arc split where the bearing strip ends
+        b = 0.5 * g.strip_width  # the quarter model's half of the strip
+        edge = occ.addPoint(b, r - np.sqrt(r * r - b * b), 0.0)
+        arcs = [occ.addCircleArc(bottom, centre, edge), occ.addCircleArc(edge, centre, right)]
+        top = occ.addLine(right, centre)
+        symmetry = occ.addLine(centre, bottom)
+        surface = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top, symmetry])])
+        t = g.strip_thickness
+        s = [occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, -t, 0.0), occ.addPoint(b, -t, 0.0),
+             occ.addPoint(b, 0.0, 0.0)]
+        sides = [occ.addLine(s[i], s[(i + 1) % 4]) for i in range(4)]
+        strip = occ.addPlaneSurface([occ.addCurveLoop(sides)])
+        groups = (("contact", arcs[:1]), ("free", arcs[1:]), ("top", [top]),
+                  ("symmetry", [symmetry]), ("strip_symmetry", sides[:1]),
+                  ("strip_bottom", sides[1:2]), ("strip_side", sides[2:3]),
+                  ("strip_top", sides[3:]))
     else:
         arc = occ.addCircleArc(bottom, centre, right)
         top = occ.addLine(right, centre)
@@ -186,6 +208,8 @@ def _hertz(gmsh, g: Geometry) -> None:
         groups = (("contact", [arc]), ("top", [top]), ("symmetry", [symmetry]))
     occ.synchronize()
     _physical_group(gmsh, 2, [surface], 1, "cylinder")
+    if g.strip_width > 0:
+        _physical_group(gmsh, 2, [strip], 2, "strip")
     for i, (name, curves) in enumerate(groups, start=1):
         _physical_group(gmsh, 1, curves, i, name)
     field = gmsh.model.mesh.field

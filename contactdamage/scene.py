@@ -67,6 +67,8 @@ class Geometry:
     fine_size: float = 1e-3
     fine_radius: float = 0.01
     half_disk: bool = False
+    strip_width: float = 0.0
+    strip_thickness: float = 0.0
     upper_width: float = 0.0
     upper_height: float = 0.0
     upper_offset: float = 0.0
@@ -296,6 +298,14 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
             _positive(f"geometry.{name}", getattr(g, name))
         if g.fine_radius >= g.radius:
             raise SceneError("geometry.fine_radius", f"must be < radius {g.radius}")
+    if g.strip_width or g.strip_thickness:
+        if g.generator != "hertz" or g.half_disk:
+            raise SceneError("geometry.strip_width", "a bearing strip goes with the quarter "
+                                                     "disk of the hertz generator only")
+        for name in ("strip_width", "strip_thickness"):
+            _positive(f"geometry.{name}", getattr(g, name))
+        if g.strip_width >= g.radius:
+            raise SceneError("geometry.strip_width", f"must be < radius {g.radius}")
     if g.generator == "cylinder_on_block" and g.width < g.radius:
         raise SceneError("geometry.width", f"must be >= radius {g.radius} (the block's top "
                                            "must cover the arc)")

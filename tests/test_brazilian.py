@@ -2,13 +2,11 @@
 
 For a disk loaded by two opposite line loads P (per length L), the horizontal stress on
 the loaded diameter is uniform, σ_xx = 2P/(πDL), away from the loads (Timoshenko &
-Goodier). Our load comes through a rigid platen by contact over a half-width a ≈ 0.7 mm
-(a/R ≈ 0.008), which changes the centre stress by O((a/R)²) ~ 1e-4. The sampled stress
-is the DG0 cell mean next to x = 0, over the central quarter of the diameter (y from 0.75 R
-to R): measured 0.9921 to 0.9955 of the closed form with this 4 mm mesh (closer to the
-platen the coarse cells see the steep σ_yy gradient, 0.956 at y = 0.4 R). Tolerance 2 %
-(issue 5's criterion for the centre stress).
-"""
+Goodier). Our load comes through bearing strips 10 mm wide (b/D = 0.0625) by two-body
+contact; spreading the load over the strip lowers the centre stress by O((b/D)²) ~ 0.4 %.
+The sampled stress is the DG0 cell mean next to x = 0, over the central quarter of the
+diameter (y from 0.75 R to R): measured 0.9866 to 0.9931 of the closed form with this 4 mm
+mesh. Tolerance 2 % (issue 5's criterion for the centre stress)."""
 
 import numpy as np
 

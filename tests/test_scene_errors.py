@@ -84,6 +84,10 @@ BAD = [
      "contact[0].friction_from: must be in [0, 1)"),
     ("", ["mindlin", "--set", "contact.0.gamma=0"], "contact[0].gamma: must be > 0"),
     ("", ["hertz", "--set", "contact.0.gamma=-1"], "contact[0].gamma: must be > 0"),
+    ("", ["brazilian", "--set", "geometry.half_disk=true"],
+     "geometry.strip_width: a bearing strip goes with the quarter disk"),
+    ("", ["brazilian", "--set", "geometry.strip_thickness=-0.004"],
+     "geometry.strip_thickness: must be > 0"),
 ]
 
 

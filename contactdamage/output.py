@@ -25,7 +25,8 @@ from contactdamage.problem import DamageProblem
 from contactdamage.scene import resolved_table, to_toml
 from contactdamage.solver import RunResult, StepRecord
 
-HISTORY_COLUMNS = [f.name for f in dataclasses.fields(StepRecord)]
+# ``control`` is a column only for scenes with a [control] section.
+HISTORY_COLUMNS = [f.name for f in dataclasses.fields(StepRecord) if f.name != "control"]
 
 
 def point_fields(problem: DamageProblem) -> dict[str, np.ndarray]:
@@ -74,7 +75,8 @@ class ResultsWriter:
             (self.out_dir / "scene.toml").write_text(to_toml(resolved_table(scene)) + "\n")
             self._history_file = open(self.out_dir / "history.csv", "w", newline="")
             self._history = csv.writer(self._history_file)
-            self._history.writerow(HISTORY_COLUMNS + self._contact_columns())
+            self._history.writerow(HISTORY_COLUMNS + self._control_columns()
+                                   + self._contact_columns())
             self._history_file.flush()
         self.comm.barrier()
         msh = problem.mesh
@@ -113,6 +115,10 @@ class ResultsWriter:
             sensors["interface_force"] = self.problem.pairing.force
         return sensors
 
+    def _control_columns(self) -> list[str]:
+        """The ``control`` column of a scene under indirect control (none without)."""
+        return ["control"] if self.problem.scene.control is not None else []
+
     def _contact_columns(self) -> list[str]:
         """Extra history columns of a scene with contact (none without)."""
         return list(self._contact_sensors())
@@ -130,6 +136,7 @@ class ResultsWriter:
         contact_values = self._contact_values()
         if self.rank0:
             self._history.writerow([getattr(record, c) for c in HISTORY_COLUMNS]
+                                   + [record.control] * len(self._control_columns())
                                    + contact_values)
             self._history_file.flush()
         if self.xdmf is None or record.step % self.problem.scene.output.every:

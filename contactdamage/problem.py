@@ -84,6 +84,8 @@ class DamageProblem:
         self.bodies = self._locate_bodies()
         num_points = compat.num_cells_with_ghosts(msh) * self.nq
         self.committed = mazars.MazarsState.initial(num_points, next(iter(self.bodies)).params)
+        for b in self.bodies:  # each body starts at its own threshold, not the first body's
+            self.committed.kappa[b.points] = b.params.kappa0
         self.trial = self.committed.copy()
         self.eps_eq = np.zeros(num_points)
         self.D = fem.Function(self.Q, name="D")
@@ -112,6 +114,7 @@ class DamageProblem:
         # The loading's share of its value: the load factor, or held at 1 past loading.ramp_to.
         self.load_scale = fem.Constant(msh, PETSc.ScalarType(0.0))
         self.bcs, self.loaded_dofs = self._supports_and_load()
+        self.control_dofs = self._control_dofs() if scene.control is not None else None
         self.contact = None  # a contact.RigidContact when the scene declares [[contact]]
         self.pairing = None  # a pairing.TwoBodyContact when a contact has a master body
         self._forms()
@@ -183,6 +186,36 @@ class DamageProblem:
             bcs.append(fem.dirichletbc(self.imposed, loaded_dofs, sub))
         return bcs, loaded_dofs
 
+    def _control_dofs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Owned dofs of the control component at the two control points (one rank each)."""
+        ctl = self.scene.control
+        msh = self.mesh
+        msh.topology.create_connectivity(0, msh.topology.dim)
+        owned = self.V.dofmap.index_map.size_local * self.V.dofmap.index_map_bs
+        tol = 1e-8 * max(self.scene.geometry.width, self.scene.geometry.height)
+        found = []
+        for i, p in enumerate(ctl.points):
+            point = np.array(p + (0.0,) * (3 - len(p)))
+            vertices = dmesh.locate_entities(
+                msh, 0, lambda x, q=point, r=tol: np.linalg.norm(x.T - q, axis=1) < r)
+            dofs = self._component_dofs(ctl.component, 0, vertices)
+            dofs = dofs[dofs < owned]
+            count = self.comm.allreduce(len(dofs), op=MPI.SUM)
+            if count != 1:
+                reason = (f"no mesh vertex at {list(p)}" if count == 0 else
+                          f"{count} mesh vertices at {list(p)} (bodies meet there); "
+                          "pick a vertex of one body")
+                raise SceneError(f"control.points[{i}]", reason)
+            found.append(dofs)
+        return found[0], found[1]
+
+    def control_value(self) -> float:
+        """The control quantity u_c(p2) - u_c(p1) of the current displacement (all ranks)."""
+        first, second = self.control_dofs
+        u = self.u.x.array
+        local = float(np.sum(u[second]) - np.sum(u[first]))
+        return self.comm.allreduce(local, op=MPI.SUM)
+
     def effective_stress(self, u, params: mazars.MazarsParameters):
         """Undamaged stress C:ε(u) of the model hypothesis (2D tensors in 2D)."""
         eps = ufl.sym(ufl.grad(u))
@@ -230,7 +263,10 @@ class DamageProblem:
         start there (``contact.motion_from``).
         """
         self.load_factor.value = factor
-        scale = min(factor / self.scene.loading.ramp_to, 1.0)
+        ramp_to = self.scene.loading.ramp_to
+        # Without a hold stage the load follows the factor, past 1 too (indirect control
+        # may need it); plain runs never go past 1.
+        scale = factor if ramp_to == 1 else min(factor / ramp_to, 1.0)
         self.load_scale.value = scale
         if self.scene.loading.kind == "displacement":
             self.imposed.value = scale * self.scene.loading.value

@@ -131,6 +131,26 @@ class Solver:
 
 
 @dataclass(frozen=True)
+class Control:
+    """Indirect displacement control (path following) instead of driving the load factor.
+
+    ``kind = "opening"``: the control quantity is the relative displacement
+    ``u_c(p2) - u_c(p1)`` in component ``component`` of the two mesh vertices ``points``
+    (e.g. across a notch mouth). It is raised in ``steps`` equal increments to ``value``;
+    the load factor becomes an unknown of each step and may decrease (snap-back). The run
+    also ends when the load factor falls below ``min_load_fraction`` of its peak.
+    """
+
+    kind: str = "opening"
+    points: tuple[tuple[float, ...], ...] = ()
+    component: str = "x"
+    value: float = 0.0
+    steps: int = 50
+    min_load_fraction: float = 0.01
+    tolerance: float = 1e-9
+
+
+@dataclass(frozen=True)
 class Contact:
     """Contact of a facet group against a rigid obstacle.
 
@@ -185,6 +205,7 @@ class Scene:
     solver: Solver
     output: Output
     contacts: tuple[Contact, ...] = ()
+    control: Control | None = None
     source: dict = field(repr=False, compare=False, default_factory=dict)
 
     @property
@@ -216,6 +237,10 @@ def _check_type(key: str, value: Any, expected: Any) -> Any:
         if not isinstance(value, str):
             raise SceneError(key, f"expected a string, got {value!r}")
         return value
+    if expected == tuple[tuple[float, ...], ...]:
+        if not isinstance(value, list) or not all(isinstance(v, list) for v in value):
+            raise SceneError(key, f"expected a list of points [[x, y], ...], got {value!r}")
+        return tuple(_check_type(f"{key}[{i}]", v, tuple[float, ...]) for i, v in enumerate(value))
     if expected in (tuple[float, ...], tuple[str, ...]):
         if not isinstance(value, list):
             raise SceneError(key, f"expected a list, got {value!r}")
@@ -424,6 +449,37 @@ def _check_solver(s: Solver) -> None:
         raise SceneError("solver.max_step_cuts", f"must be >= 0, got {s.max_step_cuts}")
 
 
+CONTROL_KINDS = ("opening",)
+
+
+def _check_control(c: Control, dim: int, loading: Loading, solver: Solver) -> None:
+    _one_of("control.kind", c.kind, CONTROL_KINDS)
+    if len(c.points) != 2:
+        raise SceneError("control.points", f"expected two points [[x1, y1], [x2, y2]], "
+                                           f"got {len(c.points)}")
+    for i, point in enumerate(c.points):
+        if len(point) != dim:
+            raise SceneError(f"control.points[{i}]",
+                             f"expected {dim} coordinates, got {list(point)}")
+    if c.points[0] == c.points[1]:
+        raise SceneError("control.points", "the two points must differ")
+    _one_of("control.component", c.component, COMPONENTS[:dim])
+    if c.value == 0:
+        raise SceneError("control.value", "must be non-zero (the final opening, m)")
+    if c.steps < 1:
+        raise SceneError("control.steps", f"must be >= 1, got {c.steps}")
+    if not 0 <= c.min_load_fraction < 1:
+        raise SceneError("control.min_load_fraction",
+                         f"must be in [0, 1), got {c.min_load_fraction!r}")
+    _positive("control.tolerance", c.tolerance)
+    # The load factor is the unknown: a load held past ramp_to would not respond to it.
+    if loading.ramp_to != 1:
+        raise SceneError("control", "needs loading.ramp_to = 1 (a held load does not respond "
+                                    "to the load factor)")
+    if solver.scheme != "staggered":
+        raise SceneError("control", "works with solver.scheme = 'staggered' only")
+
+
 OBSTACLES = {"plane": ("point", "normal"), "circle": ("centre", "radius", "side")}
 OBSTACLE_KEYS = {name for names in OBSTACLES.values() for name in names}
 CONTACT_METHODS = ("penalty", "nitsche")
@@ -477,7 +533,7 @@ def _check_output(o: Output) -> None:
 
 
 SECTIONS = ("name", "description", "geometry", "model", "materials", "supports", "loading",
-            "solver", "output", "contact")
+            "solver", "output", "contact", "control")
 
 
 def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
@@ -527,9 +583,14 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
             raise SceneError(f"contact[{i}]", "give exactly one of obstacle (rigid) and master "
                                               "(a facet group of another body)")
     contacts = _build_array(Contact, contact_tables, "contact", _check_contact, dim)
+    control = None
+    if "control" in data:
+        control = _build(Control, data["control"], "control")
+        _check_control(control, dim, loading, solver)
     return Scene(name=name, description=description, geometry=geometry, model=model,
                  materials=materials, supports=supports, loading=loading,
-                 solver=solver, output=output, contacts=contacts, source=data)
+                 solver=solver, output=output, contacts=contacts, control=control,
+                 source=data)
 
 
 def _build_array(cls, entries: Any, key: str, check, dim: int) -> tuple:
@@ -701,4 +762,7 @@ def resolved_table(scene: Scene) -> dict:
     }
     if scene.contacts:
         table["contact"] = [contact(c) for c in scene.contacts]
+    if scene.control is not None:
+        table["control"] = {k: ([list(p) for p in v] if k == "points" else v)
+                            for k, v in clean(scene.control).items()}
     return table

@@ -11,6 +11,7 @@ retried; after ``max_step_cuts`` successive cuts the run stops and says why.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -58,6 +59,7 @@ class StepRecord:
     snes_iterations: int
     D_max: float
     wall_time_s: float
+    control: float = math.nan  # the control quantity (a history column with [control] only)
 
 
 @dataclass
@@ -188,6 +190,100 @@ class DisplacementSolver:
         self.x.destroy()
 
 
+class ControlledSolver:
+    """Displacement solve (damage frozen) in which the load factor meets a control target.
+
+    Indirect displacement control: the load factor ``lam`` is the unknown that makes the
+    control quantity ``c(u(lam))`` equal ``target``. With damage frozen the problem is
+    linear in ``lam`` without contact and monotone with it, so a secant iteration on
+    ``lam`` around the SNES solve converges in one or two extra solves; once a sign change
+    brackets the root it switches to the Illinois variant of regula falsi, which cannot
+    stall on one side. It has the interface of :class:`DisplacementSolver` that
+    :class:`DamageFixedPoint` and :func:`staggered_step` use, so the staggered loop runs
+    unchanged with ``lam`` settling together with the damage.
+
+    Args:
+        problem: The damage problem (its scene has a ``[control]`` section).
+        displacement: The displacement solver it wraps.
+    """
+
+    def __init__(self, problem: DamageProblem, displacement: DisplacementSolver):
+        self.problem = problem
+        self.displacement = displacement
+        ctl = problem.scene.control
+        self.tol = ctl.tolerance * abs(ctl.value)
+        self.max_it = 30
+        self.lam = 0.0
+        self.target = 0.0
+        self.slope: float | None = None  # d(control)/d(lam) of the last solves
+        self.probe = 1.0 / problem.scene.loading.steps  # first step, slope unknown
+
+    def _evaluate(self, lam: float) -> tuple[float, int]:
+        p = self.problem
+        p.set_load(lam)
+        # Put the new Dirichlet values into u first: their residual rows are in metres, the
+        # SNES tolerance in newtons, so a small change of lam could otherwise pass unsolved.
+        u_vec = compat.petsc_vec(p.u)
+        fem_petsc.set_bc(u_vec, p.bcs)
+        compat.scatter_forward(p.u)
+        its = self.displacement.solve()
+        return p.control_value() - self.target, its
+
+    def solve(self) -> int:
+        """Find ``lam`` (starting from ``self.lam``) and ``u`` with the control at target.
+
+        Returns:
+            The total number of Newton iterations of the displacement solves.
+
+        Raises:
+            StepFailure: A displacement solve failed, or the control quantity does not
+                respond to the load factor, or the iteration did not converge.
+        """
+        x0 = self.lam
+        f0, total = self._evaluate(x0)
+        if abs(f0) <= self.tol:
+            return total
+        x1 = x0 - f0 / self.slope if self.slope else x0 + self.probe
+        bracket = None  # [(x, f), (x, f)] with opposite signs, and the side kept last
+        kept = None
+        for _ in range(self.max_it):
+            f1, its = self._evaluate(x1)
+            total += its
+            if f1 != f0 and x1 != x0:
+                self.slope = (f1 - f0) / (x1 - x0)
+            self.lam = x1
+            if abs(f1) <= self.tol:
+                return total
+            if bracket is None and f0 * f1 < 0:
+                bracket = [(x0, f0), (x1, f1)]
+            elif bracket is not None:
+                # Replace the end of the same sign; halve the other if it was kept twice.
+                side = 0 if f1 * bracket[0][1] > 0 else 1
+                bracket[side] = (x1, f1)
+                if kept == 1 - side:
+                    other = bracket[1 - side]
+                    bracket[1 - side] = (other[0], 0.5 * other[1])
+                kept = 1 - side
+            if bracket is not None:
+                (xa, fa), (xb, fb) = bracket
+                x_new = (xa * fb - xb * fa) / (fb - fa)
+            else:
+                if f1 == f0:
+                    raise StepFailure("the control quantity does not respond to the load factor")
+                x_new = x1 - f1 * (x1 - x0) / (f1 - f0)
+            x0, f0, x1 = x1, f1, x_new
+        raise StepFailure(f"load factor for the control target not found in {self.max_it} "
+                          f"solves (control off by {abs(f1):.3e})")
+
+    def residual_norm(self) -> float:
+        """Norm of the free-dof residual at the current ``u``, damage and load factor."""
+        return self.displacement.residual_norm()
+
+    def internal_force_norm(self) -> float:
+        """Norm of the internal force vector (see :class:`DisplacementSolver`)."""
+        return self.displacement.internal_force_norm()
+
+
 class DamageFixedPoint:
     """The staggered loop as a PETSc SNES fixed point on the damage at quadrature points.
 
@@ -203,7 +299,8 @@ class DamageFixedPoint:
         displacement: Its displacement solver.
     """
 
-    def __init__(self, problem: DamageProblem, displacement: DisplacementSolver,
+    def __init__(self, problem: DamageProblem,
+                 displacement: DisplacementSolver | ControlledSolver,
                  prefix: str = "cd_damage_"):
         self.problem = problem
         self.displacement = displacement
@@ -273,7 +370,7 @@ class DamageFixedPoint:
         self.f.destroy()
 
 
-def staggered_step(problem: DamageProblem, solver: DisplacementSolver,
+def staggered_step(problem: DamageProblem, solver: DisplacementSolver | ControlledSolver,
                    fixed_point: DamageFixedPoint) -> tuple[int, int]:
     """Alternate displacement solves and damage updates until both have converged.
 
@@ -323,6 +420,8 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     Returns:
         How the run ended; every converged step has been passed to ``on_step``.
     """
+    if problem.scene.control is not None:
+        return run_controlled_steps(problem, on_step, log)
     s = problem.scene.solver
     solver = DisplacementSolver(problem)
     fixed_point = DamageFixedPoint(problem, solver)
@@ -382,6 +481,102 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             log(f"step {step:4d}  load {lam:8.5f}  stag {iterations:3d}  snes {snes_its:3d}  "
                 f"D_max {d_max:.4f}  F {force:.5e} N  t {record.wall_time_s:7.2f} s")
             on_step(record)
+    finally:
+        result.cuts = total_cuts
+        fixed_point.destroy()
+        solver.destroy()
+        u_prev.destroy()
+        increment.destroy()
+    return result
+
+
+def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
+                         log: Callable[[str], None] = print) -> RunResult:
+    """Drive the control quantity from 0 to ``control.value`` with adaptive steps.
+
+    The counterpart of :func:`run_load_steps` under indirect displacement control: each
+    step raises the control target, and the load factor is solved for (it may fall past
+    the peak: a snap-back). The predictor scales the previous increment of ``u`` and of
+    the load factor to the new control increment; a failed step is cut as usual.
+
+    Returns:
+        How the run ended: the control reached its value, or the load factor fell below
+        ``control.min_load_fraction`` of its peak (converged, the specimen is broken), or
+        a step failed after the allowed cuts (not converged).
+    """
+    s = problem.scene.solver
+    ctl = problem.scene.control
+    solver = DisplacementSolver(problem)
+    controlled = ControlledSolver(problem, solver)
+    fixed_point = DamageFixedPoint(problem, controlled)
+    u_vec = compat.petsc_vec(problem.u)
+    u_prev = u_vec.copy()
+    increment = u_vec.copy()
+    increment.zeroEntries()
+    sign = 1.0 if ctl.value > 0 else -1.0
+    final = abs(ctl.value)
+    nominal = final / ctl.steps
+    dc, c, c_increment = nominal, 0.0, 0.0   # control in the direction of its value
+    lam, lam_increment, lam_peak = 0.0, 0.0, 0.0
+    cuts_in_a_row, total_cuts, step = 0, 0, 0
+    result = RunResult(converged=True, reason=f"reached the control value {ctl.value:.6g}")
+    start = time.perf_counter()
+    try:
+        while c < final * (1 - 1e-12):
+            target = min(final, c + dc)
+            controlled.target = sign * target
+            u_prev.copy(u_vec)
+            ratio = (target - c) / c_increment if c_increment > 0 else 0.0
+            if ratio:  # predictor: u and lam follow the previous increment
+                u_vec.axpy(ratio, increment)
+                compat.scatter_forward(problem.u)
+            controlled.lam = lam + ratio * lam_increment
+            problem.set_load(controlled.lam)
+            if problem.contact is not None:
+                problem.contact.friction.predict(lam, controlled.lam)
+            try:
+                iterations, snes_its = staggered_step(problem, controlled, fixed_point)
+            except StepFailure as failure:
+                problem.restore_history()
+                u_prev.copy(u_vec)
+                compat.scatter_forward(problem.u)
+                problem.set_load(lam)
+                cuts_in_a_row += 1
+                total_cuts += 1
+                if cuts_in_a_row > s.max_step_cuts:
+                    result.converged = False
+                    result.reason = (f"control step to {sign * target:.6g} failed after "
+                                     f"{s.max_step_cuts} cuts: {failure}")
+                    break
+                dc /= 2
+                log(f"  cut: {failure}; retrying with control increment {dc:.4g}")
+                continue
+            problem.commit_history()
+            step += 1
+            u_vec.copy(increment)
+            increment.axpy(-1.0, u_prev)
+            u_vec.copy(u_prev)
+            c_increment, c = target - c, target
+            lam_increment, lam = controlled.lam - lam, controlled.lam
+            lam_peak = max(lam_peak, abs(lam))
+            cuts_in_a_row = 0
+            if iterations <= s.growth_iterations:
+                dc = min(nominal, 2 * dc)
+            disp, force = problem.load_point()
+            d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)),
+                                           op=MPI.MAX)
+            record = StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
+                                time.perf_counter() - start, problem.control_value())
+            result.history.append(record)
+            log(f"step {step:4d}  control {record.control:.5e}  load {lam:8.5f}  "
+                f"stag {iterations:3d}  snes {snes_its:3d}  D_max {d_max:.4f}  "
+                f"F {force:.5e} N  t {record.wall_time_s:7.2f} s")
+            on_step(record)
+            if abs(lam) < ctl.min_load_fraction * lam_peak:
+                result.reason = (f"load factor {lam:.4g} fell below "
+                                 f"{100 * ctl.min_load_fraction:g} % of its peak "
+                                 f"{lam_peak:.4g} at control {record.control:.6g}")
+                break
     finally:
         result.cuts = total_cuts
         fixed_point.destroy()

@@ -24,7 +24,7 @@ from dolfinx import mesh as dmesh
 from contactdamage import compat, contact, mazars, pairing
 from contactdamage.geometry import MeshData
 from contactdamage.nonlocal_ import make_regularisation
-from contactdamage.scene import COMPONENTS, Scene, SceneError
+from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError
 
 
 def quadrature_degree(cell_name: str, degree: int) -> int:
@@ -114,7 +114,9 @@ class DamageProblem:
         # The loading's share of its value: the load factor, or held at 1 past loading.ramp_to.
         self.load_scale = fem.Constant(msh, PETSc.ScalarType(0.0))
         self.bcs, self.loaded_dofs = self._supports_and_load()
-        self.control_dofs = self._control_dofs() if scene.control is not None else None
+        self.control_dofs = None
+        if scene.control is not None and scene.control.kind == "opening":
+            self.control_dofs = self._control_dofs()
         self.contact = None  # a contact.RigidContact when the scene declares [[contact]]
         self.pairing = None  # a pairing.TwoBodyContact when a contact has a master body
         self._forms()
@@ -209,8 +211,32 @@ class DamageProblem:
             found.append(dofs)
         return found[0], found[1]
 
+    def control_strain(self) -> np.ndarray:
+        """The driving strain of the current displacement at the owned points of the bodies
+        that can damage (a copy; elastic bodies and ghost cells are left out)."""
+        eps = self.strains_at_points()
+        for b in self.bodies:
+            eps3 = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
+            self.eps_eq[b.points] = mazars.equivalent_strain(eps3)
+        driving = self.driving_strain()
+        owned = self.mesh.topology.index_map(self.mesh.topology.dim).size_local * self.nq
+        points = [b.points[b.points < owned] for b in self.bodies
+                  if not isinstance(b.params, ElasticParameters)]
+        return driving[np.concatenate(points)] if points else np.zeros(0)
+
+    def largest(self, values: np.ndarray) -> float:
+        """The largest of point values over all ranks (0 for none)."""
+        return self.comm.allreduce(float(np.max(values, initial=0.0)), op=MPI.MAX)
+
     def control_value(self) -> float:
-        """The control quantity u_c(p2) - u_c(p1) of the current displacement (all ranks)."""
+        """The control quantity of the current displacement and damage (all ranks).
+
+        ``opening``: ``u_c(p2) - u_c(p1)``. ``strain``: the largest driving strain (the
+        equivalent strain, or its nonlocal average) over the bodies that can damage.
+        (``strain_increment`` is measured by the solver, which holds the step's start.)
+        """
+        if self.scene.control.kind == "strain":
+            return self.largest(self.control_strain())
         first, second = self.control_dofs
         u = self.u.x.array
         local = float(np.sum(u[second]) - np.sum(u[first]))

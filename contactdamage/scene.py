@@ -136,7 +136,12 @@ class Control:
 
     ``kind = "opening"``: the control quantity is the relative displacement
     ``u_c(p2) - u_c(p1)`` in component ``component`` of the two mesh vertices ``points``
-    (e.g. across a notch mouth). It is raised in ``steps`` equal increments to ``value``;
+    (e.g. across a notch mouth). ``kind = "strain"``: it is the largest driving strain
+    (equivalent strain, or its nonlocal average) of the damageable bodies.
+    ``kind = "strain_increment"``: each step raises the driving strain by the same amount
+    at the point where it grows most (the control is the sum of these increments), so a
+    new damage zone cannot open faster than the step allows. It is raised in ``steps``
+    equal increments to ``value``;
     the load factor becomes an unknown of each step and may decrease (snap-back). The run
     also ends when the load factor falls below ``min_load_fraction`` of its peak.
     """
@@ -449,19 +454,23 @@ def _check_solver(s: Solver) -> None:
         raise SceneError("solver.max_step_cuts", f"must be >= 0, got {s.max_step_cuts}")
 
 
-CONTROL_KINDS = ("opening",)
+CONTROL_KINDS = ("opening", "strain", "strain_increment")
 
 
 def _check_control(c: Control, dim: int, loading: Loading, solver: Solver) -> None:
     _one_of("control.kind", c.kind, CONTROL_KINDS)
-    if len(c.points) != 2:
+    if c.kind != "opening":
+        if c.value <= 0:
+            raise SceneError("control.value", f"must be > 0 for kind {c.kind!r}, "
+                                              f"got {c.value!r}")
+    elif len(c.points) != 2:
         raise SceneError("control.points", f"expected two points [[x1, y1], [x2, y2]], "
                                            f"got {len(c.points)}")
-    for i, point in enumerate(c.points):
+    for i, point in enumerate(c.points if c.kind == "opening" else ()):  # others ignore it
         if len(point) != dim:
             raise SceneError(f"control.points[{i}]",
                              f"expected {dim} coordinates, got {list(point)}")
-    if c.points[0] == c.points[1]:
+    if c.kind == "opening" and c.points[0] == c.points[1]:
         raise SceneError("control.points", "the two points must differ")
     _one_of("control.component", c.component, COMPONENTS[:dim])
     if c.value == 0:

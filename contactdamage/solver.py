@@ -217,6 +217,24 @@ class ControlledSolver:
         self.target = 0.0
         self.slope: float | None = None  # d(control)/d(lam) of the last solves
         self.probe = 1.0 / problem.scene.loading.steps  # first step, slope unknown
+        self.reference: np.ndarray | None = None  # strain_increment: the step's start
+        # The largest strain increment is convex in lam (a max of norms of affine strains
+        # without contact): it has a second root on the unloading side, in compression.
+        # Only the rising root is the loading path.
+        self.rising = ctl.kind == "strain_increment"
+
+    def measure(self) -> float:
+        """The controlled quantity of the current state (for ``strain_increment``: the
+        largest growth of the driving strain since :meth:`start_step`)."""
+        p = self.problem
+        if self.reference is not None:
+            return p.largest(p.control_strain() - self.reference)
+        return p.control_value()
+
+    def start_step(self) -> None:
+        """Remember the converged state a ``strain_increment`` step is measured from."""
+        if self.problem.scene.control.kind == "strain_increment":
+            self.reference = self.problem.control_strain()
 
     def _evaluate(self, lam: float) -> tuple[float, int]:
         p = self.problem
@@ -227,7 +245,7 @@ class ControlledSolver:
         fem_petsc.set_bc(u_vec, p.bcs)
         compat.scatter_forward(p.u)
         its = self.displacement.solve()
-        return p.control_value() - self.target, its
+        return self.measure() - self.target, its
 
     def solve(self) -> int:
         """Find ``lam`` (starting from ``self.lam``) and ``u`` with the control at target.
@@ -254,7 +272,8 @@ class ControlledSolver:
             self.lam = x1
             if abs(f1) <= self.tol:
                 return total
-            if bracket is None and f0 * f1 < 0:
+            if bracket is None and f0 * f1 < 0 and (
+                    not self.rising or (f1 - f0) * (x1 - x0) > 0):
                 bracket = [(x0, f0), (x1, f1)]
             elif bracket is not None:
                 # Replace the end of the same sign; halve the other if it was kept twice.
@@ -267,6 +286,9 @@ class ControlledSolver:
             if bracket is not None:
                 (xa, fa), (xb, fb) = bracket
                 x_new = (xa * fb - xb * fa) / (fb - fa)
+            elif self.rising and (f1 - f0) * (x1 - x0) <= 0:
+                # Left of the minimum of a convex measure: the root sought is to the right.
+                x_new = max(x0, x1) + 2 * abs(x1 - x0)
             else:
                 if f1 == f0:
                     raise StepFailure("the control quantity does not respond to the load factor")
@@ -513,18 +535,20 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
     u_prev = u_vec.copy()
     increment = u_vec.copy()
     increment.zeroEntries()
+    incremental = ctl.kind == "strain_increment"  # the target is each step's increment
+    controlled.start_step()
     sign = 1.0 if ctl.value > 0 else -1.0
     final = abs(ctl.value)
     nominal = final / ctl.steps
     dc, c, c_increment = nominal, 0.0, 0.0   # control in the direction of its value
-    lam, lam_increment, lam_peak = 0.0, 0.0, 0.0
+    lam, lam_increment, lam_peak, force_peak = 0.0, 0.0, 0.0, 0.0
     cuts_in_a_row, total_cuts, step = 0, 0, 0
     result = RunResult(converged=True, reason=f"reached the control value {ctl.value:.6g}")
     start = time.perf_counter()
     try:
         while c < final * (1 - 1e-12):
             target = min(final, c + dc)
-            controlled.target = sign * target
+            controlled.target = target - c if incremental else sign * target
             u_prev.copy(u_vec)
             ratio = (target - c) / c_increment if c_increment > 0 else 0.0
             if ratio:  # predictor: u and lam follow the previous increment
@@ -552,13 +576,14 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 log(f"  cut: {failure}; retrying with control increment {dc:.4g}")
                 continue
             problem.commit_history()
+            controlled.start_step()
             step += 1
             u_vec.copy(increment)
             increment.axpy(-1.0, u_prev)
             u_vec.copy(u_prev)
             c_increment, c = target - c, target
             lam_increment, lam = controlled.lam - lam, controlled.lam
-            lam_peak = max(lam_peak, abs(lam))
+            lam_peak = max(lam_peak, lam)
             cuts_in_a_row = 0
             if iterations <= s.growth_iterations:
                 dc = min(nominal, 2 * dc)
@@ -566,17 +591,26 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)),
                                            op=MPI.MAX)
             record = StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                                time.perf_counter() - start, problem.control_value())
+                                time.perf_counter() - start,
+                                sign * c if incremental else controlled.measure())
             result.history.append(record)
             log(f"step {step:4d}  control {record.control:.5e}  load {lam:8.5f}  "
                 f"stag {iterations:3d}  snes {snes_its:3d}  D_max {d_max:.4f}  "
                 f"F {force:.5e} N  t {record.wall_time_s:7.2f} s")
             on_step(record)
-            if abs(lam) < ctl.min_load_fraction * lam_peak:
-                result.reason = (f"load factor {lam:.4g} fell below "
-                                 f"{100 * ctl.min_load_fraction:g} % of its peak "
-                                 f"{lam_peak:.4g} at control {record.control:.6g}")
-                break
+            force_peak = max(force_peak, abs(force))
+            # Broken: under displacement loading the force falls while the load factor may
+            # grow again with the residual stiffness; under pressure the two are the same.
+            for name, value, peak in (("load factor", lam, lam_peak),
+                                      ("force", abs(force), force_peak)):
+                if value < ctl.min_load_fraction * peak:  # a negative lam counts too
+                    result.reason = (f"the {name} fell below {100 * ctl.min_load_fraction:g} "
+                                     f"% of its peak ({value:.4g} of {peak:.4g}) at control "
+                                     f"{record.control:.6g}")
+                    break
+            else:
+                continue
+            break
     finally:
         result.cuts = total_cuts
         fixed_point.destroy()

@@ -195,6 +195,8 @@ class ResultsWriter:
             "sigma_yy_max_abs": gmax(np.abs(fields["sigma_yy"])),
             "von_mises_max": gmax(fields["von_mises"]),
             "peak_force": max(forces, default=0.0),
+            **({"control": result.history[-1].control if result.history else 0.0}
+               if p.scene.control is not None else {}),
             **contact,
             "staggered_iterations": sum(r.staggered_iterations for r in result.history),
             "snes_iterations": sum(r.snes_iterations for r in result.history),

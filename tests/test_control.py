@@ -275,3 +275,28 @@ def test_closed_form_has_a_snap_back():
     assert L / LW > 1 + math.e
     U, _ = closed_form(np.linspace(1e-4, 5e-4, 401))
     assert np.min(np.diff(U)) < 0
+
+
+def test_control_with_contact_matches_the_load_controlled_state(shared_tmp):
+    """Hertz cylinder on a rigid plane (Nitsche), elastic and frictionless, so the state
+    depends on the load factor only. Controlled on the cylinder's approach u_y(0, R) -
+    u_y(0, 0), the secant on λ wraps a nonlinear contact solve. Pressing the cylinder
+    with the load factor the control found must give the same state: measured 6e-16
+    relative on the mean displacement of the top (tolerance 1e-8 for the SNES tolerance
+    and other partitions). The approach is not linear in λ here (0.0153, 0.0322, 0.0511,
+    0.0702 for equal steps) because the contact width grows."""
+    coarse = ["geometry.mesh_size=0.02", "geometry.fine_size=5e-4", "output.fields=false",
+              "output.plots=false"]
+    scene = load_scene("hertz", coarse + [
+        'control.kind="opening"', "control.points=[[0.0, 0.0], [0.0, 0.1]]",
+        'control.component="y"', "control.value=-4e-5", "control.steps=4"])
+    summary = run_scene(scene, shared_tmp / "ctl", quiet=True)
+    assert summary["converged"], summary["reason"]
+    assert summary["control"] == pytest.approx(-4e-5, rel=1e-9)
+    rows = history(shared_tmp / "ctl")
+    lam = rows["load_factor"][-1]
+    plain = load_scene("hertz", coarse + [f"loading.value={30e6 * lam!r}", "loading.steps=4"])
+    run_scene(plain, shared_tmp / "plain", quiet=True)
+    ref = history(shared_tmp / "plain")
+    assert rows["displacement"][-1] == pytest.approx(ref["displacement"][-1], rel=1e-8)
+    assert rows["force"][-1] == pytest.approx(ref["force"][-1], rel=1e-12)

@@ -24,7 +24,7 @@ from dolfinx import mesh as dmesh
 from contactdamage import compat, contact, mazars, pairing
 from contactdamage.geometry import MeshData
 from contactdamage.nonlocal_ import make_regularisation
-from contactdamage.scene import COMPONENTS, Scene, SceneError
+from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError
 
 
 def quadrature_degree(cell_name: str, degree: int) -> int:
@@ -84,6 +84,8 @@ class DamageProblem:
         self.bodies = self._locate_bodies()
         num_points = compat.num_cells_with_ghosts(msh) * self.nq
         self.committed = mazars.MazarsState.initial(num_points, next(iter(self.bodies)).params)
+        for b in self.bodies:  # each body starts at its own threshold, not the first body's
+            self.committed.kappa[b.points] = b.params.kappa0
         self.trial = self.committed.copy()
         self.eps_eq = np.zeros(num_points)
         self.D = fem.Function(self.Q, name="D")
@@ -112,6 +114,9 @@ class DamageProblem:
         # The loading's share of its value: the load factor, or held at 1 past loading.ramp_to.
         self.load_scale = fem.Constant(msh, PETSc.ScalarType(0.0))
         self.bcs, self.loaded_dofs = self._supports_and_load()
+        self.control_dofs = None
+        if scene.control is not None and scene.control.kind == "opening":
+            self.control_dofs = self._control_dofs()
         self.contact = None  # a contact.RigidContact when the scene declares [[contact]]
         self.pairing = None  # a pairing.TwoBodyContact when a contact has a master body
         self._forms()
@@ -188,6 +193,60 @@ class DamageProblem:
             bcs.append(fem.dirichletbc(self.imposed, loaded_dofs, sub))
         return bcs, loaded_dofs
 
+    def _control_dofs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Owned dofs of the control component at the two control points (one rank each)."""
+        ctl = self.scene.control
+        msh = self.mesh
+        msh.topology.create_connectivity(0, msh.topology.dim)
+        owned = self.V.dofmap.index_map.size_local * self.V.dofmap.index_map_bs
+        tol = 1e-8 * max(self.scene.geometry.width, self.scene.geometry.height)
+        found = []
+        for i, p in enumerate(ctl.points):
+            point = np.array(p + (0.0,) * (3 - len(p)))
+            vertices = dmesh.locate_entities(
+                msh, 0, lambda x, q=point, r=tol: np.linalg.norm(x.T - q, axis=1) < r)
+            dofs = self._component_dofs(ctl.component, 0, vertices)
+            dofs = dofs[dofs < owned]
+            count = self.comm.allreduce(len(dofs), op=MPI.SUM)
+            if count != 1:
+                reason = (f"no mesh vertex at {list(p)}" if count == 0 else
+                          f"{count} mesh vertices at {list(p)} (bodies meet there); "
+                          "pick a vertex of one body")
+                raise SceneError(f"control.points[{i}]", reason)
+            found.append(dofs)
+        return found[0], found[1]
+
+    def control_strain(self) -> np.ndarray:
+        """The driving strain of the current displacement at the owned points of the bodies
+        that can damage (a copy; elastic bodies and ghost cells are left out)."""
+        eps = self.strains_at_points()
+        for b in self.bodies:
+            eps3 = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
+            self.eps_eq[b.points] = mazars.equivalent_strain(eps3)
+        driving = self.driving_strain()
+        owned = self.mesh.topology.index_map(self.mesh.topology.dim).size_local * self.nq
+        points = [b.points[b.points < owned] for b in self.bodies
+                  if not isinstance(b.params, ElasticParameters)]
+        return driving[np.concatenate(points)] if points else np.zeros(0)
+
+    def largest(self, values: np.ndarray) -> float:
+        """The largest of point values over all ranks (0 for none)."""
+        return self.comm.allreduce(float(np.max(values, initial=0.0)), op=MPI.MAX)
+
+    def control_value(self) -> float:
+        """The control quantity of the current displacement and damage (all ranks).
+
+        ``opening``: ``u_c(p2) - u_c(p1)``. ``strain``: the largest driving strain (the
+        equivalent strain, or its nonlocal average) over the bodies that can damage.
+        (``strain_increment`` is measured by the solver, which holds the step's start.)
+        """
+        if self.scene.control.kind == "strain":
+            return self.largest(self.control_strain())
+        first, second = self.control_dofs
+        u = self.u.x.array
+        local = float(np.sum(u[second]) - np.sum(u[first]))
+        return self.comm.allreduce(local, op=MPI.SUM)
+
     def effective_stress(self, u, params: mazars.MazarsParameters):
         """Undamaged stress C:ε(u) of the model hypothesis (2D tensors in 2D)."""
         eps = ufl.sym(ufl.grad(u))
@@ -235,7 +294,10 @@ class DamageProblem:
         start there (``contact.motion_from``).
         """
         self.load_factor.value = factor
-        scale = min(factor / self.scene.loading.ramp_to, 1.0)
+        ramp_to = self.scene.loading.ramp_to
+        # Without a hold stage the load follows the factor, past 1 too (indirect control
+        # may need it); plain runs never go past 1.
+        scale = factor if ramp_to == 1 else min(factor / ramp_to, 1.0)
         self.load_scale.value = scale
         if self.scene.loading.kind == "displacement":
             self.imposed.value = scale * self.scene.loading.value

@@ -458,6 +458,18 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
             "(a nonlocal model, a larger length or a smaller specimen avoid it)")
 
 
+def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
+    """Back to the last converged step after a failed one: history, u, and what the contact
+    forms see (u_m = P u, D_cell)."""
+    problem.restore_history()
+    u_vec = compat.petsc_vec(problem.u)
+    u_prev.copy(u_vec)
+    compat.scatter_forward(problem.u)
+    if problem.pairing is not None:
+        problem.pairing.transfer(u_vec)
+    problem.sync_coefficients()
+
+
 def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
                    log: Callable[[str], None] = print) -> RunResult:
     """Drive the load factor from 0 to 1 with adaptive steps.
@@ -501,13 +513,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             try:
                 iterations, snes_its = staggered_step(problem, solver, fixed_point)
             except StepFailure as failure:
-                problem.restore_history()
-                u_prev.copy(u_vec)
-                compat.scatter_forward(problem.u)
-                # What the contact forms see (u_m = P u, D_cell) follows the restored state.
-                if problem.pairing is not None:
-                    problem.pairing.transfer(u_vec)
-                problem.sync_coefficients()
+                _restore(problem, u_prev)
                 cuts_in_a_row += 1
                 total_cuts += 1
                 if cuts_in_a_row > s.max_step_cuts:
@@ -596,9 +602,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             try:
                 iterations, snes_its = staggered_step(problem, controlled, fixed_point)
             except StepFailure as failure:
-                problem.restore_history()
-                u_prev.copy(u_vec)
-                compat.scatter_forward(problem.u)
+                _restore(problem, u_prev)
                 problem.set_load(lam)
                 cuts_in_a_row += 1
                 total_cuts += 1

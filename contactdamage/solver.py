@@ -455,7 +455,7 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
         return ""
     return (f"; the force had fallen to {100 * forces[-1] / max(forces):.0f} % of its peak, "
             "so this is likely a snap-back, which displacement control cannot follow "
-            "(a nonlocal model, a larger length or a smaller specimen avoid it)")
+            "(indirect control, a [control] section, can; docs/solver.md)")
 
 
 def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:

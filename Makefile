@@ -33,14 +33,17 @@ $(VENV)/.installed: pyproject.toml | apt
 
 demo: setup
 	$(PY) demos/friction_sweep.py --out results/friction_sweep
+	$(PY) demos/brazilian.py --out results/brazilian
 
 # Every demo, refreshing the tables and figures under docs/results/ (tens of minutes).
 demos: setup
 	$(PY) demos/block_compression.py --out results/block_compression
 	$(PY) demos/block_compression.py --tension --out results/block_tension
 	$(PY) demos/friction_sweep.py --out results/friction_sweep
-	$(PY) demos/mindlin.py --fine-size 2.5e-4 --profile
-	$(PY) demos/mindlin.py --rigid --frictionless-normal-stage --approach 4.5e-4 --shift 1.7e-4
+	$(PY) demos/brazilian.py --out results/brazilian
+	$(PY) demos/mindlin.py --fine-size 2.5e-4 --table docs/results/mindlin
+	$(PY) demos/mindlin.py --rigid --frictionless-normal-stage --approach 4.5e-4 --shift 1.7e-4 \
+		--fine-size 2.5e-4 --table docs/results/mindlin_rigid
 	$(PY) demos/hertz.py
 	$(PY) demos/model_economy.py
 	$(PY) demos/alignment_probe.py

@@ -109,8 +109,8 @@ if comm.rank == 0:
                              constrained_layout=True, squeeze=False)
     for ax, model in zip(axes[0], args.models, strict=True):
         m = maps[model]
-        dots = ax.scatter(1e3 * m["x"], 1e3 * m["y"], c=m["D"], s=2, cmap="inferno_r",
-                          vmin=0, vmax=1)
+        dots = ax.tricontourf(1e3 * m["x"], 1e3 * m["y"], m["D"], levels=np.linspace(0, 1, 11),
+                              cmap="inferno_r")
         ax.set(title=f"{model}: D", xlabel="x (mm)", ylabel="y (mm) from the load point",
                aspect="equal")
     fig.colorbar(dots, ax=axes[0, -1])

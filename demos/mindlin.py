@@ -18,6 +18,8 @@ See docs/contact.md (Cattaneo-Mindlin) for what the numbers show.
 
 import argparse
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -29,6 +31,7 @@ from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
 from contactdamage.solver import run_load_steps
+from contactdamage.tables import markdown, write_csv
 
 
 def scene_table(args) -> dict:
@@ -63,6 +66,8 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], help="more KEY=VALUE overrides")
     parser.add_argument("--profile", action="store_true",
                         help="print x, p, t_T and the analytic traction at the contact nodes")
+    parser.add_argument("--table", type=Path,
+                        help="write the steps as <TABLE>.csv and .md (e.g. docs/results/mindlin)")
     args = parser.parse_args()
 
     scene = scene_from_dict(scene_table(args))
@@ -75,6 +80,7 @@ def main() -> None:
         return closed_form(P, R, body.E, body.nu, *((block.E, block.nu) if block else ()))
 
     rank0 = problem.comm.rank == 0
+    rows = []
 
     def on_step(record) -> None:
         P, Q = contact.force(), contact.friction.force()
@@ -86,15 +92,29 @@ def main() -> None:
         if Q > 1e-3 * args.mu * P and sticking.sum() >= 3:
             slack = args.mu * nodes["pressure"] - np.abs(nodes["tangential_traction"])
             c_fit = fit_stick(nodes["x"][sticking], slack[sticking])[0]
+        formula = stick_half_width(1.0, P, Q, args.mu)
+        rows.append({"load_factor": record.load_factor, "P": P, "Q_over_muP": Q / (args.mu * P),
+                     "a_over_a_hertz": width / 2 / a, "c_over_a_width": stick / width,
+                     "c_fit_over_a": c_fit / a, "formula": formula,
+                     "error_pct": 100 * (c_fit / a / formula - 1)})
         if rank0:
             print(f"load {record.load_factor:.4f}  P {P:.4e}  Q/(mu P) {Q / (args.mu * P):.4f}"
                   f"  a/a_Hertz {width / 2 / a:.4f}  c/a {stick / width:.4f}  "
-                  f"c_fit/a_Hertz {c_fit / a:.4f}  "
-                  f"formula {stick_half_width(1.0, P, Q, args.mu):.4f}", flush=True)
+                  f"c_fit/a_Hertz {c_fit / a:.4f}  formula {formula:.4f}", flush=True)
 
     result = run_load_steps(problem, on_step, log=lambda line: None)
     if rank0:
         print(result.reason, f"({problem.num_dofs()} dofs)")
+    if args.table and rank0:
+        write_csv(rows, args.table.with_suffix(".csv"))
+        lines = [f"`demos/mindlin.py {' '.join(sys.argv[1:])}` ({problem.num_dofs()} dofs):", ""]
+        lines += markdown([r for r in rows if r["Q_over_muP"] > 1e-3], {
+            "load_factor": ("load factor", ".4f"), "Q_over_muP": ("Q/(μP)", ".4f"),
+            "a_over_a_hertz": ("a / a_Hertz (width)", ".4f"),
+            "c_fit_over_a": ("c / a (fit)", ".4f"), "formula": ("sqrt(1 − Q/(μP))", ".4f"),
+            "error_pct": ("difference (%)", "+.2f"),
+            "c_over_a_width": ("c / a (stick width)", ".4f")})
+        args.table.with_suffix(".md").write_text("\n".join(lines) + "\n")
     if args.profile:
         nodes = contact.friction.gathered()
         x, p, t = nodes["x"], nodes["pressure"], nodes["tangential_traction"]

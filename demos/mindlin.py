@@ -115,17 +115,34 @@ def main() -> None:
             "error_pct": ("difference (%)", "+.2f"),
             "c_over_a_width": ("c / a (stick width)", ".4f")})
         args.table.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    if args.profile:
-        nodes = contact.friction.gathered()
-        x, p, t = nodes["x"], nodes["pressure"], nodes["tangential_traction"]
-        P, Q = contact.force(), contact.friction.force()
-        a, p0 = hertz(P)
-        exact = cattaneo_traction(x, a, p0, args.mu, stick_half_width(a, P, Q, args.mu))
-        if rank0:
-            for i in np.argsort(x):
-                if p[i] > 0:
-                    print(f"{x[i]: .4e}  p {p[i]:.4e}  |t| {abs(t[i]):.4e}  "
-                          f"Cattaneo-Mindlin {exact[i]:.4e}")
+    nodes = contact.friction.gathered()
+    x, p, t = nodes["x"], nodes["pressure"], nodes["tangential_traction"]
+    P, Q = contact.force(), contact.friction.force()
+    a, p0 = hertz(P)
+    exact = cattaneo_traction(x, a, p0, args.mu, stick_half_width(a, P, Q, args.mu))
+    order = np.argsort(x)
+    if args.profile and rank0:
+        for i in order:
+            if p[i] > 0:
+                print(f"{x[i]: .4e}  p {p[i]:.4e}  |t| {abs(t[i]):.4e}  "
+                      f"Cattaneo-Mindlin {exact[i]:.4e}")
+    if args.table and rank0:  # the final traction profile against the closed form
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5.5, 3.6), constrained_layout=True)
+        xs = np.linspace(-a, a, 401)
+        c = stick_half_width(a, P, Q, args.mu)
+        ax.plot(1e3 * xs, cattaneo_traction(xs, a, p0, args.mu, c) / (args.mu * p0), "k-",
+                label="Cattaneo–Mindlin")
+        ax.plot(1e3 * x[order], np.abs(t[order]) / (args.mu * p0), "o", ms=3, label="|t|, FE")
+        ax.plot(1e3 * x[order], p[order] / p0, "-", lw=0.8, label="p / p0, FE")
+        ax.set(xlabel="x (mm)", ylabel="traction / (μ p0)", xlim=(-1.2e3 * a, 1.2e3 * a),
+               title=f"Q/(μP) = {Q / (args.mu * P):.2f}, c/a = {c / a:.3f}")
+        ax.legend(fontsize=8)
+        fig.savefig(args.table.with_suffix(".png"), dpi=110)
 
 
 if __name__ == "__main__":

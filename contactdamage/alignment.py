@@ -60,12 +60,16 @@ class Difference:
         l2: ``sqrt(∫ diff² dA)`` (trapezoidal rule over the inside nodes).
         rms: ``l2 / sqrt(area)``: the L2 norm relative to the area, in units of D.
         area: The area integrated over.
+        mean_l2: L2 norm of the mean ``(a + b) / 2`` of the two fields compared, the scale
+            of ``l2`` (:func:`field_difference` only; NaN otherwise): ``l2 / mean_l2`` is
+            the relative difference, which compares models that damage more or less.
     """
 
     max: float
     l2: float
     rms: float
     area: float
+    mean_l2: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -170,12 +174,14 @@ def sample(points: np.ndarray, values: np.ndarray, grid: Grid, method: str = "li
     return out
 
 
-def _norms(diff: np.ndarray, grid: Grid) -> Difference:
+def _norms(diff: np.ndarray, grid: Grid, mean: np.ndarray | None = None) -> Difference:
     diff = np.where(grid.inside, diff, 0.0)
     area = grid.area
     l2 = float(np.sqrt(np.sum(grid.weights * diff**2)))
+    mean_l2 = (float(np.sqrt(np.sum(grid.weights * np.where(grid.inside, mean, 0.0)**2)))
+               if mean is not None else float("nan"))
     return Difference(max=float(np.max(np.abs(diff), initial=0.0)), l2=l2,
-                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area)
+                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area, mean_l2=mean_l2)
 
 
 def _bounds(*points: np.ndarray) -> tuple[float, float, float, float]:
@@ -226,7 +232,7 @@ def field_difference(points_a: np.ndarray, values_a: np.ndarray, points_b: np.nd
     grid = make_grid(bounds or _bounds(points_a, pb), n, points_a, pb)
     a = sample(points_a, values_a, grid, method)
     b = sample(points_b, values_b, grid, method, mirror_about=mirror_b_about)
-    return _norms(a - b, grid)
+    return _norms(a - b, grid, 0.5 * (a + b))
 
 
 def _matched_difference(pa: np.ndarray, va: np.ndarray, pb: np.ndarray, vb: np.ndarray,
@@ -242,8 +248,9 @@ def _matched_difference(pa: np.ndarray, va: np.ndarray, pb: np.ndarray, vb: np.n
          else np.full(len(pa), (xmax - xmin) * (ymax - ymin) / len(pa)))
     area = float(w.sum())
     l2 = float(np.sqrt(np.sum(w * diff**2)))
+    mean_l2 = float(np.sqrt(np.sum(w * (0.5 * (va.ravel() + vb.ravel()[index]))**2)))
     return Difference(max=float(np.max(np.abs(diff), initial=0.0)), l2=l2,
-                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area)
+                      rms=l2 / np.sqrt(area) if area > 0 else 0.0, area=area, mean_l2=mean_l2)
 
 
 def asymmetry(points: np.ndarray, values: np.ndarray, axis: float, n: int = 201,
@@ -306,10 +313,55 @@ def band_orientation(points: np.ndarray, values: np.ndarray, threshold: float = 
     major = vectors[:, 1]
     angle = float(np.degrees(np.arctan2(major[1], major[0]))) % 180.0
     minor_moment = float(eigenvalues[0])
-    ratio = float(eigenvalues[1] / minor_moment) if minor_moment > 0 else np.inf
+    # Points on a line leave a minor moment of round-off, not of the band's width.
+    ratio = (float(eigenvalues[1] / minor_moment) if minor_moment > 1e-12 * eigenvalues[1]
+             else np.inf)
     return BandOrientation(angle=angle if angle < 180.0 - 1e-12 else 0.0, ratio=ratio,
                            centroid=c, moments=(float(eigenvalues[1]), minor_moment),
                            count=int(np.count_nonzero(keep)))
+
+
+def main_band(points: np.ndarray, values: np.ndarray, threshold: float,
+              areas: np.ndarray | None = None, reach: float | None = None) -> np.ndarray:
+    """The points of the largest connected damaged zone (D > threshold).
+
+    A field may have several damaged zones (under both corners of a block, say, or a
+    one-cell spot); the second moment of all of them together measures how they are
+    spread, not the direction of one band. Points above the threshold are linked when
+    closer than ``reach``, and the cluster with the largest ``Σ D · area`` (the damage it
+    holds) is kept.
+
+    Args:
+        points: (n, 2).
+        values: D at the points, (n,).
+        threshold: Only points with D above it belong to a zone.
+        areas: Cell areas, (n,), or None for equal weights.
+        reach: Largest distance between linked points (m); default twice the median
+            distance to the third nearest point. Cell centroids: a triangle has three
+            neighbours across its edges, and local damage on triangles often alternates
+            from cell to cell, so a band's cells above the threshold touch only at
+            vertices: the reach links cells one apart.
+
+    Returns:
+        A boolean mask over the points (all False if no point is above the threshold).
+    """
+    from scipy.sparse.csgraph import connected_components
+
+    points = _as_points(points)
+    values = np.asarray(values, dtype=float).ravel()
+    w = values * (np.asarray(areas, dtype=float).ravel() if areas is not None else 1.0)
+    if reach is None:
+        d, _ = cKDTree(points).query(points, k=min(4, len(points)))
+        reach = 2.0 * float(np.median(d[:, -1]))
+    above = np.flatnonzero(values > threshold)
+    mask = np.zeros(len(values), dtype=bool)
+    if len(above) == 0:
+        return mask
+    tree = cKDTree(points[above])
+    _, labels = connected_components(tree.sparse_distance_matrix(tree, reach), directed=False)
+    held = np.bincount(labels, weights=w[above])
+    mask[above[labels == np.argmax(held)]] = True
+    return mask
 
 
 def mirror(points: np.ndarray, axis: float) -> np.ndarray:
@@ -331,12 +383,15 @@ class CellField:
         areas: Cell areas (m²), (n,).
         values: The field, (n,).
         time: Load factor of the step it was written at (NaN for a live problem).
+        polygons: Corner coordinates of each cell in order around it, (n, corners, 2), for
+            plotting (:func:`read_cell_field` only; None for a live problem).
     """
 
     centroids: np.ndarray
     areas: np.ndarray
     values: np.ndarray
     time: float
+    polygons: np.ndarray | None = None
 
 
 def _cell_geometry(x: np.ndarray, cells: np.ndarray,
@@ -411,7 +466,7 @@ def read_cell_field(folder: str | Path, name: str = "D", time: float | None = No
     values = dataset(item).reshape(-1)
     if len(values) != len(cells):
         raise KeyError(f"{name!r} has {len(values)} values for {len(cells)} cells")
-    return CellField(centroids, areas, values, t)
+    return CellField(centroids, areas, values, t, polygons=x[cells][:, :, :2])
 
 
 def cell_field(problem, values: np.ndarray | None = None) -> CellField:

@@ -25,16 +25,30 @@ def force_displacement(history, path: Path) -> None:
     plt.close(fig)
 
 
-def damage_map(polygons: np.ndarray, damage: np.ndarray, path: Path,
-               title: str = "damage D") -> None:
-    """Cell-wise damage on the mesh, from (num_cells, num_corners, 2) polygons."""
-    fig, ax = plt.subplots(figsize=(5, 4.2), constrained_layout=True)
+def damage_axes(ax, polygons: np.ndarray, damage: np.ndarray, title: str = "damage D",
+                vmax: float | None = None) -> PolyCollection:
+    """Draw cell-wise damage on the given axes; returns the collection (for a colorbar).
+
+    Args:
+        ax: Matplotlib axes.
+        polygons: Cell corners in order around each cell, (num_cells, num_corners, 2).
+        damage: One value per cell.
+        title: Axes title, followed by the maximum.
+        vmax: Top of the colour scale (default: the maximum; a common one compares maps).
+    """
     cells = PolyCollection(polygons, array=damage, cmap="inferno_r", edgecolors="none")
-    cells.set_clim(0.0, max(1e-12, float(damage.max())))
+    cells.set_clim(0.0, max(1e-12, float(damage.max()) if vmax is None else vmax))
     ax.add_collection(cells)
     ax.autoscale_view()
     ax.set_aspect("equal")
     ax.set_title(f"{title} (max {damage.max():.3f})")
-    fig.colorbar(cells, ax=ax)
+    return cells
+
+
+def damage_map(polygons: np.ndarray, damage: np.ndarray, path: Path,
+               title: str = "damage D") -> None:
+    """Cell-wise damage on the mesh, from (num_cells, num_corners, 2) polygons."""
+    fig, ax = plt.subplots(figsize=(5, 4.2), constrained_layout=True)
+    fig.colorbar(damage_axes(ax, polygons, damage, title), ax=ax)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -35,3 +35,25 @@ def markdown(rows: list[dict], columns: dict[str, tuple[str, str]]) -> list[str]
                 cells.append("–" if value is None else str(value))
         lines.append("| " + " | ".join(cells) + " |")
     return lines
+
+
+def summary_row(summary: dict) -> dict:
+    """The columns of the thesis's result tables (VI.1 to VI.4) from a run's summary.
+
+    Convergence, load steps and iterations, D_max and the stress maxima (MPa): the
+    ``SUMMARY_COLUMNS`` of :func:`markdown`.
+    """
+    return {"converged": summary["converged"], "load_factor": summary["load_factor"],
+            "steps": summary["steps"], "step_cuts": summary["step_cuts"],
+            "staggered_its": summary["staggered_iterations"],
+            "snes_its": summary["snes_iterations"], "D_max": summary["D_max"],
+            "sigma11_MPa": summary["sigma_xx_max_abs"] / 1e6,
+            "sigma22_MPa": summary["sigma_yy_max_abs"] / 1e6,
+            "von_mises_MPa": summary["von_mises_max"] / 1e6}
+
+
+# Markdown headers and formats of the thesis-table columns of summary_row.
+SUMMARY_COLUMNS = {"converged": ("converged", ""), "staggered_its": ("staggered its", "d"),
+                   "D_max": ("D_max", ".3f"), "sigma11_MPa": ("σ11 max (MPa)", ".1f"),
+                   "sigma22_MPa": ("σ22 max (MPa)", ".1f"),
+                   "von_mises_MPa": ("von Mises max (MPa)", ".1f")}

@@ -257,3 +257,37 @@ def test_matched_difference_of_mirror_meshes():
     assert off.rms == pytest.approx(0.1, rel=1e-12)
     with pytest.raises(ValueError, match="coincident"):
         al.field_difference(p, D, right_points, D, method="matched")  # not mirrored back
+
+
+def test_main_band_keeps_the_zone_holding_the_most_damage():
+    """Two bands and a one-point spot of larger D on a grid: the main band is the longer
+    band (it holds the most D), not the spot of the largest value, and its direction is the
+    band's; a band whose points touch only at corners (D alternating from point to point,
+    as local damage often does on triangles) is still one zone with the default reach."""
+    h = 0.01
+    t = np.arange(0.0, 1.0 + h / 2, h)
+    X, Y = np.meshgrid(t, t)
+    p = np.column_stack([X.ravel(), Y.ravel()])
+    D = np.zeros(len(p))
+    i, j = np.rint(p[:, 0] / h).astype(int), np.rint(p[:, 1] / h).astype(int)
+    long_band = (np.abs(p[:, 1] - 0.2 - 0.5 * p[:, 0]) < 0.02) & (p[:, 0] > 0.1) & (p[:, 0] < 0.9)
+    D[long_band & ((i + j) % 2 == 0)] = 0.5  # a checkerboard: points touch at corners only
+    short_band = (np.abs(p[:, 0] - 0.8) < 0.015) & (p[:, 1] > 0.8)
+    D[short_band] = 0.6
+    D[np.argmin(np.hypot(p[:, 0] - 0.2, p[:, 1] - 0.9))] = 0.9
+    mask = al.main_band(p, D, threshold=0.3)
+    assert np.array_equal(mask, long_band & (D > 0.3))
+    o = al.band_orientation(p[mask], D[mask])
+    assert o.angle == pytest.approx(np.degrees(np.arctan(0.5)), abs=2.0)
+    # With a reach below the corner distance the checkerboard falls apart.
+    assert np.count_nonzero(al.main_band(p, D, threshold=0.3, reach=1.1 * h)) < 0.5 * mask.sum()
+    assert not al.main_band(p, D, threshold=1.0).any()
+
+
+def test_field_difference_reports_the_mean_field_norm():
+    """mean_l2 is the L2 norm of (a + b) / 2: for a = 2 and b = 0 on a unit square, 1."""
+    p = scattered(box=(0.0, 0.0, 1.0, 1.0))
+    d = al.field_difference(p, np.full(len(p), 2.0), p, np.zeros(len(p)), n=101)
+    assert d.mean_l2 == pytest.approx(np.sqrt(d.area), rel=1e-12)
+    assert d.area == pytest.approx(1.0, rel=1e-12)
+    assert d.l2 == pytest.approx(2.0 * d.mean_l2, rel=1e-12)

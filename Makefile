@@ -45,6 +45,8 @@ demos: setup
 	$(PY) demos/model_economy.py
 	$(PY) demos/alignment_probe.py
 	$(PY) demos/objectivity.py
+	$(PY) demos/mesh_alignment.py
+	$(PY) demos/refinement.py
 
 test: test-serial test-mpi
 
@@ -60,6 +62,8 @@ lint: setup
 
 studies: setup
 	$(PY) demos/objectivity.py
+	$(PY) demos/mesh_alignment.py
+	$(PY) demos/refinement.py
 	$(PYTEST) -m slow || [ $$? -eq 5 ]  # exit 5: no slow test collected
 
 bench: setup

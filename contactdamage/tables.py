@@ -57,3 +57,11 @@ SUMMARY_COLUMNS = {"converged": ("converged", ""), "staggered_its": ("staggered 
                    "D_max": ("D_max", ".3f"), "sigma11_MPa": ("σ11 max (MPa)", ".1f"),
                    "sigma22_MPa": ("σ22 max (MPa)", ".1f"),
                    "von_mises_MPa": ("von Mises max (MPa)", ".1f")}
+
+
+def write_markdown(lines: list[str], path: Path) -> None:
+    """Write a markdown page (lines joined, one final newline) and echo it to stdout."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = "\n".join(lines) + "\n"
+    path.write_text(text)
+    print(text, end="")

@@ -25,7 +25,7 @@ from mpi4py import MPI
 from contactdamage import alignment as al
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import SUMMARY_COLUMNS, markdown, summary_row, write_csv
+from contactdamage.tables import SUMMARY_COLUMNS, markdown, summary_row, write_csv, write_markdown
 
 # Tables VI.3 (local) and VI.4 (nonlocal), Cast3M: (iterations, D_max, sigma_11, sigma_22,
 # von Mises), stresses in MPa.
@@ -170,8 +170,7 @@ if comm.rank == 0:
         "",
         *difference_table,
     ]
-    (args.table / "mesh_alignment.md").write_text("\n".join(text) + "\n")
-    print("\n".join(text))
+    write_markdown(text, args.table / "mesh_alignment.md")
 
     from contactdamage.plots import damage_axes, plt
 

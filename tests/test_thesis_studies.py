@@ -1,8 +1,8 @@
 """Thesis scenes 3 (mesh alignment) and 4 (mesh refinement) in their demos' quick modes.
 
-(``demos/mesh_alignment.py --quick``, ``demos/refinement.py --quick``).
-Pins the key numbers of both studies (golden values of this code) and checks their
-findings. The golden values are pinned to 1e-4 relative: the staggered loop stops at a
+``demos/mesh_alignment.py --quick`` and ``demos/refinement.py --quick``, with the same
+overrides. Pins the key numbers of both studies (golden values of this code) and checks
+their findings. The golden values are pinned to 1e-4 relative: the staggered loop stops at a
 damage change of 1e-6 (``solver.damage_tolerance``) and SNES at 1e-10 relative, so another
 partition (``mpirun -n 2``) moves them by round-off (measured: 1e-14 on the alignment
 runs), while any change of the formulation, the mesh or the measures moves them by far more.
@@ -75,3 +75,46 @@ def test_the_gradient_model_is_less_steered_by_the_mesh(alignment):
     spread = {name: abs(s["left"]["D_max"] - s["right"]["D_max"])
               for name, s in (("local", local), ("gradient", gradient))}
     assert spread["local"] > 10 * spread["gradient"], spread
+
+
+# demos/refinement.py --quick: triangles of h = 0.1 m on eccentric_blocks (5 interface
+# facets, then 10 with h elsewhere), quadrilaterals of 0.2 m then 0.1 m on
+# block_compression_friction shortened by 1 mm; 5 steps.
+REFINEMENT = {
+    ("triangle", "h"): ("eccentric_blocks", ["geometry.mesh_size=0.1"]),
+    ("triangle", "contact h/2"): ("eccentric_blocks", ["geometry.mesh_size=0.1",
+                                                       "geometry.lower_divisions=10"]),
+    ("quadrilateral", "h"): ("block_compression_friction", [
+        "geometry.mesh_size=0.2", 'geometry.cell="quadrilateral"', "loading.value=-1e-3"]),
+    ("quadrilateral", "h/2"): ("block_compression_friction", [
+        "geometry.mesh_size=0.1", 'geometry.cell="quadrilateral"', "loading.value=-1e-3"]),
+}
+# (model, cell) -> (elements, D_max) on the coarse and the refined mesh.
+REFINEMENT_GOLDEN = {
+    ("local", "triangle"): ((196, 0.1622342), (280, 0.1949996)),
+    ("gradient", "triangle"): ((196, 0.1254215), (280, 0.1461656)),
+    ("local", "quadrilateral"): ((25, 0.2096813), (100, 0.2105828)),
+    ("gradient", "quadrilateral"): ((25, 0.2052206), (100, 0.2069983)),
+}
+
+
+@pytest.mark.parametrize("model, cell", list(REFINEMENT_GOLDEN))
+def test_refinement_golden_values(tmp_path_factory, model, cell):
+    """The pair of meshes of one cell type: both converge, the elements and D_max are the
+    golden ones, and refining does not lower D_max (the thesis's D_max rose by 10-15 %)."""
+    root = _shared_folder(tmp_path_factory, "refinement")
+    got = []
+    for (c, mesh), (name, overrides) in REFINEMENT.items():
+        if c != cell:
+            continue
+        scene = load_scene(name, overrides + [
+            f'model.regularisation="{model}"', "loading.steps=5", "output.plots=false",
+            "output.fields=false"])
+        summary = run_scene(scene, f"{root}/{mesh.replace(' ', '_').replace('/', '')}",
+                            quiet=True)
+        assert summary["converged"], summary["reason"]
+        got.append((summary["num_cells"], summary["D_max"]))
+    (coarse, fine) = REFINEMENT_GOLDEN[model, cell]
+    assert [n for n, _ in got] == [coarse[0], fine[0]]
+    np.testing.assert_allclose([d for _, d in got], [coarse[1], fine[1]], rtol=RTOL)
+    assert got[1][1] >= got[0][1]

@@ -80,6 +80,7 @@ for model in args.models:
         rows.append({
             "model": model, "orientation": diagonal, **summary_row(summary),
             "D_max_cells": float(field.values.max()),
+            "band_D_max": float(field.values[main].max()),
             "band_angle_deg": band.angle, "band_elongation": band.ratio,
             "band_cells": band.count, "band_x": band.centroid[0], "band_y": band.centroid[1],
             "num_cells": summary["num_cells"], "wall_time_s": summary["wall_time_s"],
@@ -128,6 +129,7 @@ if comm.rank == 0:
     write_csv(rows, args.table / "mesh_alignment.csv")
     table = markdown(rows, {
         "model": ("model", ""), "orientation": ("orientation", ""), **SUMMARY_COLUMNS,
+        "band_D_max": ("main band's D_max", ".3f"),
         "band_angle_deg": ("main band angle (°)", ".0f"),
         "band_elongation": ("band elongation", ".1f"), "band_cells": ("band cells", "d"),
         "thesis_iterations": ("thesis: iterations", "d"), "thesis_D_max": ("thesis D_max", "g"),

@@ -146,7 +146,7 @@ if comm.rank == 0:
         "angle_right_deg": ("band angle, right (°)", ".0f"),
         "elongation_left": ("elongation, left", ".1f"),
         "elongation_right": ("elongation, right", ".1f")})
-    size = 0.05 if args.quick and not args.mesh_size else (args.mesh_size or 0.025)
+    size = scene.geometry.mesh_size  # the last scene's: all four have the same
     text = [
         "# Mesh alignment: the eccentric blocks on left and right diagonal meshes",
         "",

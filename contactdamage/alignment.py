@@ -10,6 +10,8 @@ nonlocal model weakens that. Its evidence is by eye; these functions put numbers
   ``D_left(x, y) = D_right(2a - x, y)`` if the mesh did not steer the damage).
 - :func:`band_orientation`: the principal direction of the D-weighted second moment of the
   damaged points, and the ratio of the principal moments (elongation).
+- :func:`main_band`: the connected zone above a threshold that holds the most damage, to
+  measure the orientation of one band rather than of several zones together.
 - :func:`asymmetry`: ``D(x, y) - D(2a - x, y)`` of one field about the vertical axis x = a.
 
 The points are typically cell centroids with cell-mean damage: :func:`read_cell_field` gets

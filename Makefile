@@ -33,7 +33,6 @@ $(VENV)/.installed: pyproject.toml | apt
 
 demo: setup
 	$(PY) demos/friction_sweep.py --out results/friction_sweep
-	$(PY) demos/brazilian.py --out results/brazilian
 
 # Every demo, refreshing the tables and figures under docs/results/ (tens of minutes).
 demos: setup

@@ -62,6 +62,7 @@ for model in args.models:
         inside = field.centroids[:, 1] > 0  # the strip (y < 0) is elastic
         cylinder[name] = field.values[inside]
         cylinder["x"], cylinder["y"] = field.centroids[inside, 0], field.centroids[inside, 1]
+        cylinder["polygons"] = field.polygons[inside]
     maps[model] = cylinder
     # Along the loaded diameter: y is the distance from the load point, R the centre.
     cracked = cylinder["D_t"] > 0.9
@@ -100,18 +101,15 @@ if comm.rank == 0:
     (args.table / "brazilian.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from contactdamage.plots import damage_axes
 
     fig, axes = plt.subplots(1, len(args.models), figsize=(4 * len(args.models), 3.8),
                              constrained_layout=True, squeeze=False)
     for ax, model in zip(axes[0], args.models, strict=True):
         m = maps[model]
-        dots = ax.tricontourf(1e3 * m["x"], 1e3 * m["y"], m["D"], levels=np.linspace(0, 1, 11),
-                              cmap="inferno_r")
-        ax.set(title=f"{model}: D", xlabel="x (mm)", ylabel="y (mm) from the load point",
-               aspect="equal")
-    fig.colorbar(dots, ax=axes[0, -1])
+        cells = damage_axes(ax, 1e3 * m["polygons"], m["D"], f"{model}: D", vmax=1.0)
+        ax.set(xlabel="x (mm)", ylabel="y (mm) from the load point")
+    fig.colorbar(cells, ax=axes[0, -1])
     fig.savefig(args.table / "brazilian.png", dpi=110)

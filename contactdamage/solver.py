@@ -458,6 +458,15 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
             "(indirect control, a [control] section, can; docs/solver.md)")
 
 
+def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes_its: int,
+            start: float, control: float = math.nan) -> StepRecord:
+    """The history row of a converged, committed step (collective)."""
+    disp, force = problem.load_point()
+    d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)), op=MPI.MAX)
+    return StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
+                      time.perf_counter() - start, control)
+
+
 def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
     """Back to the last converged step after a failed one: history, u, and what the contact
     forms see (u_m = P u, D_cell)."""
@@ -535,14 +544,11 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             cuts_in_a_row = 0
             if iterations <= s.growth_iterations:
                 dlam = min(nominal, 2 * dlam)
-            disp, force = problem.load_point()
-            d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)),
-                                           op=MPI.MAX)
-            record = StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                                time.perf_counter() - start)
+            record = _record(problem, step, lam, iterations, snes_its, start)
             result.history.append(record)
             log(f"step {step:4d}  load {lam:8.5f}  stag {iterations:3d}  snes {snes_its:3d}  "
-                f"D_max {d_max:.4f}  F {force:.5e} N  t {record.wall_time_s:7.2f} s")
+                f"D_max {record.D_max:.4f}  F {record.force:.5e} N  "
+                f"t {record.wall_time_s:7.2f} s")
             on_step(record)
     finally:
         result.cuts = total_cuts
@@ -626,15 +632,12 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             cuts_in_a_row = 0
             if iterations <= s.growth_iterations:
                 dc = min(nominal, 2 * dc)
-            disp, force = problem.load_point()
-            d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)),
-                                           op=MPI.MAX)
-            record = StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                                time.perf_counter() - start,
-                                sign * c if incremental else controlled.measure())
+            record = _record(problem, step, lam, iterations, snes_its, start,
+                             sign * c if incremental else controlled.measure())
+            force = record.force
             result.history.append(record)
             log(f"step {step:4d}  control {record.control:.5e}  load {lam:8.5f}  "
-                f"stag {iterations:3d}  snes {snes_its:3d}  D_max {d_max:.4f}  "
+                f"stag {iterations:3d}  snes {snes_its:3d}  D_max {record.D_max:.4f}  "
                 f"F {force:.5e} N  t {record.wall_time_s:7.2f} s")
             on_step(record)
             force_peak = max(force_peak, abs(force))

@@ -1,4 +1,4 @@
-"""Command line: ``contactdamage run | check | scenes``.
+"""Command line: ``contactdamage run | check | mesh | scenes``.
 
 Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr),
 3 a run that did not converge (its results up to the last converged step are on disk).
@@ -36,6 +36,11 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("scene")
     check.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
+    mesh = sub.add_parser("mesh", help="write a scene's mesh as a .msh file (gmsh)")
+    mesh.add_argument("scene")
+    mesh.add_argument("--out", type=Path, help="the .msh file (default meshes/<name>.msh)")
+    mesh.add_argument("--set", dest="overrides", action="append", default=[],
+                      metavar="KEY=VALUE")
     sub.add_parser("scenes", help="list the built-in scenes")
     return parser
 
@@ -56,6 +61,13 @@ def main(argv: list[str] | None = None) -> int:
         scene = load_scene(args.scene, args.overrides)
         if args.command == "check":
             print(f"{scene.name}: ok")
+            return 0
+        if args.command == "mesh":
+            from contactdamage.geometry import write_msh
+
+            out = args.out or Path("meshes") / f"{scene.name}.msh"
+            write_msh(scene.geometry, out)
+            print(f"{scene.name}: mesh written to {out}")
             return 0
         from mpi4py import MPI
 

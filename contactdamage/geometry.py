@@ -8,6 +8,7 @@ The gmsh model is built on rank 0 only and distributed by ``gmshio.model_to_mesh
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -409,6 +410,51 @@ def _physical_names(gmsh) -> tuple[dict[str, int], dict[str, int]]:
     return bodies, boundaries
 
 
+def _generate(gmsh, g: Geometry):
+    """Initialise gmsh and build (or open) the scene's model, meshed.
+
+    Returns:
+        ``(names, error)``: the physical names (bodies, boundaries), or ``(None, (key,
+        reason))`` for a SceneError; gmsh is left initialised either way.
+    """
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("scene")
+    try:
+        if g.generator == "file":
+            gmsh.open(g.path)
+        else:
+            BUILDERS[g.generator](gmsh, g)
+        names = _physical_names(gmsh)
+    except Exception as err:  # gmsh reports every failure as a bare Exception
+        return None, ("geometry", f"gmsh failed: {err}")
+    if not names[0]:
+        return None, ("geometry.path", "the mesh has no physical group of cells (bodies)")
+    return names, None
+
+
+def write_msh(g: Geometry, path: Path) -> None:
+    """Write the scene's gmsh mesh, with its named groups, to a ``.msh`` file (format 4.1).
+
+    The file reproduces the built-in mesh with ``geometry.generator = "file"``, and can be
+    opened, inspected or edited in gmsh.
+
+    Raises:
+        SceneError: The mesh cannot be built.
+    """
+    import gmsh
+
+    try:
+        _, error = _generate(gmsh, g)
+        if error is None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            gmsh.write(str(path))
+    finally:
+        gmsh.finalize()
+    if error is not None:
+        raise SceneError(*error)
+
+
 def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
     """Build (or read) the mesh of a scene and distribute it over ``comm``.
 
@@ -420,19 +466,7 @@ def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
     names = None
     error = None
     if comm.rank == 0:
-        gmsh.initialize(["-noenv"], readConfigFiles=False)
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.add("scene")
-        try:
-            if g.generator == "file":
-                gmsh.open(g.path)
-            else:
-                BUILDERS[g.generator](gmsh, g)
-            names = _physical_names(gmsh)
-            if not names[0]:
-                error = ("geometry.path", "the mesh has no physical group of cells (bodies)")
-        except Exception as err:  # gmsh reports every failure as a bare Exception
-            error = ("geometry", f"gmsh failed: {err}")
+        names, error = _generate(gmsh, g)
     names, error = comm.bcast((names, error), root=0)
     if error is not None:
         if comm.rank == 0:

@@ -328,7 +328,7 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
             _positive(f"geometry.{name}", getattr(g, name))
         if g.fine_radius >= g.radius:
             raise SceneError("geometry.fine_radius", f"must be < radius {g.radius}")
-    if g.strip_width or g.strip_thickness:
+    if (g.strip_width or g.strip_thickness) and g.generator != "file":  # a file has its own
         if g.generator != "hertz" or g.half_disk:
             raise SceneError("geometry.strip_width", "a bearing strip goes with the quarter "
                                                      "disk of the hertz generator only")

@@ -31,6 +31,7 @@ VARIANTS = [
     ("block_compression/newton", "block_compression", ['solver.scheme="newton"']),
     ("block_compression_friction/mu=0", "block_compression_friction", ["contact.0.friction=0.0"]),
     ("two_blocks/matched", "two_blocks", ['geometry.interface="matched"']),
+    ("mindlin/mu=0", "mindlin", ["contact.0.friction=0.0"]),
     ("two_blocks/diagonal=left", "two_blocks",
      ['geometry.cell="triangle"', 'geometry.diagonal="left"']),
 ]
@@ -85,7 +86,10 @@ def inventory(problem) -> dict:
         nonzeros = int(reg.num_nonzeros)
     contact, pairing = problem.contact, problem.pairing
     friction = contact.friction if contact is not None else None
+    # Friction between two bodies is the pairing's own Friction object.
+    frictions = [c.friction for c in (contact, pairing) if c is not None]
     parts = {"problem": problem, "contact": contact, "friction": friction, "pairing": pairing,
+             "interface_friction": pairing.friction if pairing is not None else None,
              "regularisation": reg}
     seen: set[int] = set()
     by_part = {name: sum(_forms_in(v, seen) for v in vars(obj).values())
@@ -99,9 +103,9 @@ def inventory(problem) -> dict:
         "nonlocal_nonzeros": nonzeros,
         "rigid_pairs": len(contact.pairs) if contact is not None else 0,
         "two_body_pairs": len(pairing.entries) if pairing is not None else 0,
-        "friction_pairs": len(friction.pairs) if friction is not None else 0,
-        "friction_terms": bool(friction is not None and friction.active),
-        "friction_fields": friction is not None and friction.u_committed is not None,
+        "friction_pairs": sum(len(f.pairs) for f in frictions),
+        "friction_terms": any(f.active for f in frictions),
+        "friction_fields": any(f.u_committed is not None for f in frictions),
         "nonlocal_fields": hasattr(problem, "nonlocal_strain"),
         "damage_tangent": hasattr(problem, "G"),
         "forms": sum(by_part.values()),

@@ -48,12 +48,14 @@ def test_only_the_declared_physics_is_built(built, label):
     assert (problem.pairing is None) == (not two_body)
     assert inv["rigid_pairs"] == len(rigid) and inv["two_body_pairs"] == len(two_body)
     # Friction terms only where some mu > 0; none, and no friction forms, at mu = 0.
-    frictional = [c for c in rigid if c.friction > 0]
+    frictional = [c for c in scene.contacts if c.friction > 0]  # rigid and two-body
     assert inv["friction_terms"] == bool(frictional)
     assert inv["friction_fields"] == bool(frictional)  # no u_n or stretch fields at mu = 0
     assert inv["friction_pairs"] == len(frictional)
-    if problem.contact is not None and not frictional:
+    if problem.contact is not None and not [c for c in rigid if c.friction > 0]:
         assert inv["forms_by_part"]["friction"] == 0
+    if problem.pairing is not None and not [c for c in two_body if c.friction > 0]:
+        assert inv["forms_by_part"]["interface_friction"] == 0
     # Newton's damage tangent only for solver.scheme = "newton".
     assert inv["damage_tangent"] == (scene.solver.scheme == "newton")
     # Sizes: one vector dof pair per node (P1), one point per P1 triangle.

@@ -43,6 +43,12 @@ def _set_from_options(snes: PETSc.SNES, prefix: str, defaults: dict) -> None:
         opts.delValue(prefix + key)
 
 
+# Repeated cuts may not shrink a step below this fraction of its nominal size: past it the
+# run stops (a step that changes nothing would otherwise "converge" without iterating and
+# the stepping go round in circles at a snap-back).
+MIN_INCREMENT = 1e-9
+
+
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
 
@@ -525,10 +531,13 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 _restore(problem, u_prev)
                 cuts_in_a_row += 1
                 total_cuts += 1
-                if cuts_in_a_row > s.max_step_cuts:
+                collapsed = dlam / 2 < MIN_INCREMENT * nominal
+                if cuts_in_a_row > s.max_step_cuts or collapsed:
                     result.converged = False
-                    result.reason = (f"load step to factor {target:.6g} failed after "
-                                     f"{s.max_step_cuts} cuts: {failure}"
+                    how = (f"after {s.max_step_cuts} cuts" if not collapsed else
+                           f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal "
+                           f"size ({total_cuts} cuts in all)")
+                    result.reason = (f"load step to factor {target:.6g} failed {how}: {failure}"
                                      f"{_snap_back_hint(result.history)}")
                     break
                 dlam /= 2
@@ -612,10 +621,13 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 problem.set_load(lam)
                 cuts_in_a_row += 1
                 total_cuts += 1
-                if cuts_in_a_row > s.max_step_cuts:
+                collapsed = dc / 2 < MIN_INCREMENT * nominal
+                if cuts_in_a_row > s.max_step_cuts or collapsed:
                     result.converged = False
-                    result.reason = (f"control step to {sign * target:.6g} failed after "
-                                     f"{s.max_step_cuts} cuts: {failure}")
+                    how = (f"after {s.max_step_cuts} cuts" if not collapsed else
+                           f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal "
+                           f"size ({total_cuts} cuts in all)")
+                    result.reason = f"control step to {sign * target:.6g} failed {how}: {failure}"
                     break
                 dc /= 2
                 log(f"  cut: {failure}; retrying with control increment {dc:.4g}")

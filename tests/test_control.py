@@ -299,3 +299,16 @@ def test_control_with_contact_matches_the_load_controlled_state(shared_tmp):
     ref = history(shared_tmp / "plain")
     assert rows["displacement"][-1] == pytest.approx(ref["displacement"][-1], rel=1e-8)
     assert rows["force"][-1] == pytest.approx(ref["force"][-1], rel=1e-12)
+
+
+def test_displacement_control_stops_at_the_snap_back_instead_of_stalling(shared_tmp):
+    """Newton on the local notched bar at its snap-back (12.4 µm): cut steps change nothing,
+    "converge" without iterating, and the step grows and is cut again; without a floor on
+    the increment the run went round for hours (9000+ steps at the same load factor). It
+    must stop there, saying why, after a bounded number of steps."""
+    summary = run_scene(notched_bar(['solver.scheme="newton"', "solver.damage_tolerance=1e-5",
+                                     "loading.steps=48"]), shared_tmp / "newton", quiet=True)
+    assert not summary["converged"]
+    assert summary["steps"] < 100
+    assert "snap-back" in summary["reason"]
+    assert summary["load_factor"] == pytest.approx(0.515, abs=0.01)  # 12.4 µm of 24 µm

@@ -154,6 +154,39 @@ def _notched_bar(gmsh, g: Geometry) -> None:
     _generate_from_size_field(gmsh, g.cell)
 
 
+def _disk(occ, r: float, half: bool, split_at: float = 0.0):
+    """The cylinder of the contact scenes: centre (0, r), touching y = 0 at the origin.
+
+    The quarter disk ``x >= 0, y <= r`` (facets ``contact``: the arc, ``top``: the cut
+    y = r, ``symmetry``: x = 0) or, with ``half``, the half disk ``y <= r`` (``contact``
+    the whole arc, ``top`` the cut). With ``split_at = b > 0`` (quarter disk) the arc is
+    split at x = b: ``contact`` is the part below, ``free`` the rest.
+
+    Returns:
+        ``(surface, groups, bottom)``: the surface tag, ``(name, curves)`` of its facet
+        groups, and the tag of its lowest point (the refinement centre).
+    """
+    bottom, centre, right = (occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, r, 0.0),
+                             occ.addPoint(r, r, 0.0))
+    if half:
+        left = occ.addPoint(-r, r, 0.0)
+        arcs = [occ.addCircleArc(left, centre, bottom), occ.addCircleArc(bottom, centre, right)]
+        top = occ.addLine(right, left)
+        surface = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top])])
+        return surface, (("contact", arcs), ("top", [top])), bottom
+    if split_at > 0:
+        edge = occ.addPoint(split_at, r - np.sqrt(r * r - split_at * split_at), 0.0)
+        arcs = [occ.addCircleArc(bottom, centre, edge), occ.addCircleArc(edge, centre, right)]
+        arc_groups = (("contact", arcs[:1]), ("free", arcs[1:]))
+    else:
+        arcs = [occ.addCircleArc(bottom, centre, right)]
+        arc_groups = (("contact", arcs),)
+    top = occ.addLine(right, centre)
+    symmetry = occ.addLine(centre, bottom)
+    surface = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top, symmetry])])
+    return surface, arc_groups + (("top", [top]), ("symmetry", [symmetry])), bottom
+
+
 def _hertz(gmsh, g: Geometry) -> None:
     """Quarter disk of radius ``radius`` resting on its lowest point, for Hertz contact.
 
@@ -176,37 +209,16 @@ def _hertz(gmsh, g: Geometry) -> None:
     the strip ends: ``contact`` is the part over the strip, ``free`` the rest.
     """
     occ = gmsh.model.occ
-    r = g.radius
-    bottom, centre, right = (occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, r, 0.0),
-                             occ.addPoint(r, r, 0.0))
-    if g.half_disk:
-        left = occ.addPoint(-r, r, 0.0)
-        arcs = [occ.addCircleArc(left, centre, bottom), occ.addCircleArc(bottom, centre, right)]
-        top = occ.addLine(right, left)
-        surface = occ.addPlaneSurface([occ.addCurveLoop([arcs[0], arcs[1], top])])
-        groups = (("contact", arcs), ("top", [top]))
-    elif g.strip_width > 0:  # the arc split where the bearing strip ends
-        b = 0.5 * g.strip_width  # the quarter model's half of the strip
-        edge = occ.addPoint(b, r - np.sqrt(r * r - b * b), 0.0)
-        arcs = [occ.addCircleArc(bottom, centre, edge), occ.addCircleArc(edge, centre, right)]
-        top = occ.addLine(right, centre)
-        symmetry = occ.addLine(centre, bottom)
-        surface = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top, symmetry])])
+    b = 0.5 * g.strip_width  # the quarter model's half of the strip
+    surface, groups, bottom = _disk(occ, g.radius, g.half_disk, split_at=b)
+    if g.strip_width > 0:
         t = g.strip_thickness
         s = [occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, -t, 0.0), occ.addPoint(b, -t, 0.0),
              occ.addPoint(b, 0.0, 0.0)]
         sides = [occ.addLine(s[i], s[(i + 1) % 4]) for i in range(4)]
         strip = occ.addPlaneSurface([occ.addCurveLoop(sides)])
-        groups = (("contact", arcs[:1]), ("free", arcs[1:]), ("top", [top]),
-                  ("symmetry", [symmetry]), ("strip_symmetry", sides[:1]),
-                  ("strip_bottom", sides[1:2]), ("strip_side", sides[2:3]),
-                  ("strip_top", sides[3:]))
-    else:
-        arc = occ.addCircleArc(bottom, centre, right)
-        top = occ.addLine(right, centre)
-        symmetry = occ.addLine(centre, bottom)
-        surface = occ.addPlaneSurface([occ.addCurveLoop([arc, top, symmetry])])
-        groups = (("contact", [arc]), ("top", [top]), ("symmetry", [symmetry]))
+        groups += (("strip_symmetry", sides[:1]), ("strip_bottom", sides[1:2]),
+                   ("strip_side", sides[2:3]), ("strip_top", sides[3:]))
     occ.synchronize()
     _physical_group(gmsh, 2, [surface], 1, "cylinder")
     if g.strip_width > 0:
@@ -243,22 +255,8 @@ def _cylinder_on_block(gmsh, g: Geometry) -> None:
     """
     occ = gmsh.model.occ
     r, w, h = g.radius, g.width, g.height
-    bottom, centre, right = (occ.addPoint(0.0, 0.0, 0.0), occ.addPoint(0.0, r, 0.0),
-                             occ.addPoint(r, r, 0.0))
-    if g.half_disk:
-        left = occ.addPoint(-r, r, 0.0)
-        arcs = [occ.addCircleArc(left, centre, bottom), occ.addCircleArc(bottom, centre, right)]
-        top = occ.addLine(right, left)
-        cylinder = occ.addPlaneSurface([occ.addCurveLoop([*arcs, top])])
-        cylinder_groups = (("contact", arcs), ("top", [top]))
-        x0 = -w
-    else:
-        arc = occ.addCircleArc(bottom, centre, right)
-        top = occ.addLine(right, centre)
-        symmetry = occ.addLine(centre, bottom)
-        cylinder = occ.addPlaneSurface([occ.addCurveLoop([arc, top, symmetry])])
-        cylinder_groups = (("contact", [arc]), ("top", [top]), ("symmetry", [symmetry]))
-        x0 = 0.0
+    cylinder, cylinder_groups, bottom = _disk(occ, r, g.half_disk)
+    x0 = -w if g.half_disk else 0.0
     # The block has its own points at the origin: no fragment, so the bodies stay apart.
     b = [occ.addPoint(x0, 0.0, 0.0), occ.addPoint(x0, -h, 0.0), occ.addPoint(w, -h, 0.0),
          occ.addPoint(w, 0.0, 0.0)]

@@ -464,6 +464,18 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
             "(indirect control, a [control] section, can; docs/solver.md)")
 
 
+def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) -> str:
+    """Why a failed step is not cut again ("" to cut it): too many cuts in a row, or the
+    halved step (``size`` is its current fraction of the nominal step) would fall below
+    :data:`MIN_INCREMENT`."""
+    if size / 2 < MIN_INCREMENT:
+        return (f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal size "
+                f"({total_cuts} cuts in all)")
+    if cuts_in_a_row > max_cuts:
+        return f"after {max_cuts} cuts"
+    return ""
+
+
 def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes_its: int,
             start: float, control: float = math.nan) -> StepRecord:
     """The history row of a converged, committed step (collective)."""
@@ -531,12 +543,9 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 _restore(problem, u_prev)
                 cuts_in_a_row += 1
                 total_cuts += 1
-                collapsed = dlam / 2 < MIN_INCREMENT * nominal
-                if cuts_in_a_row > s.max_step_cuts or collapsed:
+                how = _give_up(dlam / nominal, cuts_in_a_row, total_cuts, s.max_step_cuts)
+                if how:
                     result.converged = False
-                    how = (f"after {s.max_step_cuts} cuts" if not collapsed else
-                           f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal "
-                           f"size ({total_cuts} cuts in all)")
                     result.reason = (f"load step to factor {target:.6g} failed {how}: {failure}"
                                      f"{_snap_back_hint(result.history)}")
                     break
@@ -621,12 +630,9 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 problem.set_load(lam)
                 cuts_in_a_row += 1
                 total_cuts += 1
-                collapsed = dc / 2 < MIN_INCREMENT * nominal
-                if cuts_in_a_row > s.max_step_cuts or collapsed:
+                how = _give_up(dc / nominal, cuts_in_a_row, total_cuts, s.max_step_cuts)
+                if how:
                     result.converged = False
-                    how = (f"after {s.max_step_cuts} cuts" if not collapsed else
-                           f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal "
-                           f"size ({total_cuts} cuts in all)")
                     result.reason = f"control step to {sign * target:.6g} failed {how}: {failure}"
                     break
                 dc /= 2

@@ -50,3 +50,40 @@ def fd_jacobian_error(jacobian, du, r_plus, r_minus, eps: float) -> float:
     for obj in (A, j_du, fd):
         obj.destroy()
     return error
+
+
+def probed_fd_error(problem, residual_ufl, direction: fem.Function, probe):
+    """The Jacobian of a residual against central differences, with a probe of the state.
+
+    Assembles ``residual_ufl`` (a UFL form in ``problem.u``) at ``u ± eps du`` (``eps`` from
+    :func:`fd_step`, ``du`` the ``direction``), evaluates ``probe()`` there and at ``u``
+    (e.g. the active set, to check that no node crosses a kink within the step), restores
+    ``u`` and compares the Jacobian assembled at ``u`` with the difference quotient.
+
+    Returns:
+        ``(error, (probe at u + eps du, probe at u - eps du, probe at u))``, the error as
+        :func:`fd_jacobian_error`.
+    """
+    import ufl
+
+    residual = fem.form(residual_ufl)
+    jacobian = fem.form(ufl.derivative(residual_ufl, problem.u, ufl.TrialFunction(problem.V)))
+    u_vec, du = compat.petsc_vec(problem.u), compat.petsc_vec(direction)
+    u0 = u_vec.copy()
+    eps = fd_step(problem, du)
+
+    def at(shift):
+        u0.copy(u_vec)
+        u_vec.axpy(shift, du)
+        compat.scatter_forward(problem.u)
+        r = fem_petsc.assemble_vector(residual)
+        r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        return r, probe()
+
+    r_plus, probe_plus = at(eps)
+    r_minus, probe_minus = at(-eps)
+    r_zero, probe_zero = at(0.0)
+    error = fd_jacobian_error(jacobian, du, r_plus, r_minus, eps)
+    for obj in (r_plus, r_minus, r_zero, u0):
+        obj.destroy()
+    return error, (probe_plus, probe_minus, probe_zero)

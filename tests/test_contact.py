@@ -13,17 +13,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from jacobian_check import damage_and_direction, fd_jacobian_error, fd_step
+from jacobian_check import damage_and_direction, probed_fd_error
 
 from mpi4py import MPI
 
-from petsc4py import PETSc
-
-import dolfinx.fem.petsc as fem_petsc
-import ufl
-from dolfinx import fem
-
-from contactdamage import cli, compat, hertz
+from contactdamage import cli, hertz
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
@@ -81,12 +75,6 @@ def solved(scene, comm=MPI.COMM_WORLD):
 # --- Jacobian --------------------------------------------------------------------------------
 
 
-def _assemble_vector(form) -> PETSc.Vec:
-    b = fem_petsc.assemble_vector(form)
-    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-    return b
-
-
 @pytest.mark.parametrize("method, theta", [("penalty", 1), ("nitsche", 1), ("nitsche", 0),
                                            ("nitsche", -1)])
 def test_jacobian_matches_finite_differences(method, theta):
@@ -107,43 +95,32 @@ def test_jacobian_matches_finite_differences(method, theta):
     inactive ones (+0.0075) are far from the kink, and the test checks the active set is
     the same at ``u - eps du`` and ``u + eps du``.
     """
+    problem = circle_state(method, theta)
+    direction = damage_and_direction(problem)
+    contact = problem.contact
+    error, (active_plus, active_minus, active) = probed_fd_error(
+        problem, contact.residual, direction, lambda: contact.nodal()["trial_pressure"] > 0)
+    assert np.array_equal(active_plus, active) and np.array_equal(active_minus, active)
+    assert problem.comm.allreduce(int(active.sum())) >= 3  # a real active zone
+    if problem.comm.rank == 0:
+        print(f"\n{method} theta={theta}: |J du - FD| / |J du| = {error:.2e}")
+    assert error < 1e-6
+
+
+def circle_state(method: str, theta: int, *overrides: str) -> DamageProblem:
+    """The Jacobian tests' state: the unit block pushed 0.015 into a circle obstacle (E = 1,
+    gamma = 10), at load factor 1, with the smooth displacement of 1e-4."""
     scene = block_scene([
         'geometry.cell="triangle"', "geometry.mesh_size=0.1", 'contact.0.obstacle="circle"',
         'contact.0.centre=[0.5, -2.0]', "contact.0.radius=2.0", "contact.0.motion=[0.0, 0.015]",
         f'contact.0.method="{method}"', f"contact.0.theta={theta}",
-        "contact.0.gamma=10.0", "materials.block.E=1.0", "materials.block.nu=0.3"])
+        "contact.0.gamma=10.0", "materials.block.E=1.0", "materials.block.nu=0.3", *overrides])
     scene = _unset(scene, "point")
     problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
     problem.set_load(1.0)
     problem.u.interpolate(lambda x: np.vstack([1e-4 * np.sin(3 * x[0] + 1) * (1 + x[1]),
                                                1e-4 * np.cos(2 * x[0]) * (1 - x[1])]))
-    direction = damage_and_direction(problem)
-
-    contact = problem.contact
-    residual = fem.form(contact.residual)
-    jacobian = fem.form(ufl.derivative(contact.residual, problem.u, ufl.TrialFunction(problem.V)))
-    u_vec, du = compat.petsc_vec(problem.u), compat.petsc_vec(direction)
-    u0 = u_vec.copy()
-    eps = fd_step(problem, du)
-
-    def at(shift):
-        u0.copy(u_vec)
-        u_vec.axpy(shift, du)
-        compat.scatter_forward(problem.u)
-        active = contact.nodal()["trial_pressure"] > 0
-        return _assemble_vector(residual), active
-
-    r_plus, active_plus = at(eps)
-    r_minus, active_minus = at(-eps)
-    _, active = at(0.0)
-    assert np.array_equal(active_plus, active) and np.array_equal(active_minus, active)
-    assert problem.comm.allreduce(int(active.sum())) >= 3  # a real active zone
-    error = fd_jacobian_error(jacobian, du, r_plus, r_minus, eps)
-    if problem.comm.rank == 0:
-        print(f"\n{method} theta={theta}: |J du - FD| / |J du| = {error:.2e}")
-    assert error < 1e-6
-    for obj in (r_plus, r_minus, u0):
-        obj.destroy()
+    return problem
 
 
 def _unset(scene, key):

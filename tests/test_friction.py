@@ -5,15 +5,11 @@ The same tests run serially and under ``mpirun -n 2``.
 
 import numpy as np
 import pytest
-from jacobian_check import damage_and_direction, fd_jacobian_error, fd_step
-from test_contact import BLOCK, _assemble_vector, _unset, _with, block_scene, solved
+from jacobian_check import damage_and_direction, probed_fd_error
+from test_contact import BLOCK, _with, block_scene, circle_state, solved
 
 from mpi4py import MPI
 
-import ufl
-from dolfinx import fem
-
-from contactdamage import compat
 from contactdamage.friction import SLIP, STICK
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
@@ -38,47 +34,21 @@ def test_friction_jacobian_matches_finite_differences(method, theta, state):
     tolerance 1e-6), and the test checks that no node changes status within it.
     """
     mu = 1.0 if state == "stick" else 1e-3
-    scene = block_scene([
-        'geometry.cell="triangle"', "geometry.mesh_size=0.1", 'contact.0.obstacle="circle"',
-        'contact.0.centre=[0.5, -2.0]', "contact.0.radius=2.0", "contact.0.motion=[0.0, 0.015]",
-        f'contact.0.method="{method}"', f"contact.0.theta={theta}", f"contact.0.friction={mu}",
-        "contact.0.gamma=10.0", "materials.block.E=1.0", "materials.block.nu=0.3"])
-    scene = _unset(scene, "point")
-    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
-    problem.set_load(1.0)
-    problem.u.interpolate(lambda x: np.vstack([1e-4 * np.sin(3 * x[0] + 1) * (1 + x[1]),
-                                               1e-4 * np.cos(2 * x[0]) * (1 - x[1])]))
+    problem = circle_state(method, theta, f"contact.0.friction={mu}")
     contact = problem.contact
     contact.friction.u_committed.interpolate(
         lambda x: np.vstack([-2e-4 * (1 + x[0]), 1e-4 * x[0]]))
     direction = damage_and_direction(problem)
-
-    residual = fem.form(contact.residual)
-    jacobian = fem.form(ufl.derivative(contact.residual, problem.u, ufl.TrialFunction(problem.V)))
-    u_vec, du = compat.petsc_vec(problem.u), compat.petsc_vec(direction)
-    u0 = u_vec.copy()
-    eps = fd_step(problem, du)
-
-    def at(shift):
-        u0.copy(u_vec)
-        u_vec.axpy(shift, du)
-        compat.scatter_forward(problem.u)
-        return _assemble_vector(residual), contact.friction.nodal()["status"]
-
-    r_plus, status_plus = at(eps)
-    r_minus, status_minus = at(-eps)
-    _, status = at(0.0)
+    error, (status_plus, status_minus, status) = probed_fd_error(
+        problem, contact.residual, direction, lambda: contact.friction.nodal()["status"])
     assert np.array_equal(status_plus, status) and np.array_equal(status_minus, status)
     expected = STICK if state == "stick" else SLIP
     active = status > 0
     assert problem.comm.allreduce(int(active.sum())) >= 3
     assert np.all(status[active] == expected)
-    error = fd_jacobian_error(jacobian, du, r_plus, r_minus, eps)
     if problem.comm.rank == 0:
         print(f"\n{method} theta={theta} {state}: |J du - FD| / |J du| = {error:.2e}")
     assert error < 1e-6
-    for obj in (r_plus, r_minus, u0):
-        obj.destroy()
 
 
 def test_no_friction_terms_when_mu_is_zero():

@@ -12,6 +12,8 @@ import tomllib
 
 import numpy as np
 import pytest
+from test_twobody import PRESSURE
+from test_twobody import scene as two_blocks_scene
 
 from mpi4py import MPI
 
@@ -185,41 +187,6 @@ def test_uniform_compression_is_exact(diagonal):
     assert max_error(sigma, exact, abs(E * STRAIN)) < 1e-10
 
 
-PRESSURE = 1.0e6
-TWO_BLOCKS = f"""
-name = "diagonal_two_blocks"
-[geometry]
-generator = "two_blocks"
-mesh_size = 0.1
-upper_height = 0.5
-[materials.lower]
-elastic = true
-E = {E}
-nu = {NU}
-[materials.upper]
-elastic = true
-E = {E}
-nu = {NU}
-[[supports]]
-group = "bottom"
-fix = ["y"]
-[[supports]]
-point = [0.0, 0.0]
-fix = ["x"]
-[[supports]]
-point = [0.0, 1.5]
-fix = ["x"]
-[loading]
-kind = "pressure"
-group = "top"
-value = {PRESSURE}
-steps = 1
-[[contact]]
-slave = "upper_bottom"
-master = "lower_top"
-method = "penalty"
-gamma = 10.0
-"""
 
 
 @pytest.mark.parametrize("interface", ["matched", "nonmatching"])
@@ -229,8 +196,8 @@ def test_two_blocks_contact_patch_test_on_both_orientations(interface):
     same diameter on every slave facet, so the penalty is uniform, as the patch needs."""
     stresses = []
     for diagonal in ("left", "right"):
-        overrides = [f'geometry.diagonal="{diagonal}"', f'geometry.interface="{interface}"']
-        scene = scene_from_dict(apply_overrides(tomllib.loads(TWO_BLOCKS), overrides))
+        scene = two_blocks_scene(['geometry.cell="triangle"', f'geometry.diagonal="{diagonal}"',
+                                  f'geometry.interface="{interface}"'])
         problem = solve(scene)
         sigma = cell_stresses(problem)
         # Measured 5.2e-11 (matched) and 6e-14 (non-matching); tighter SNES tolerances do

@@ -171,7 +171,91 @@ class ContactPair:
         return f"contact[{self.index}]"
 
 
-class RigidContact:
+class FacetTerms:
+    """What the contact terms of both kinds share: the DG0 material fields their facet
+    integrals evaluate, the stress, the overlap tolerance and the nodal sensors.
+
+    A subclass sets ``problem``, ``mesh``, ``comm``, ``gdim``, ``metadata`` (the contact
+    quadrature), ``pairs`` (each with ``tag``, ``facets``, ``pressure``, ``trial_pressure``
+    and ``gap``) and ``_nodal = None``, and calls :meth:`_material_fields`.
+    """
+
+    field_prefix = "contact"  # of the output fields (pairs of two bodies: "interface")
+
+    def _material_fields(self) -> None:
+        """DG0 copies of E, lambda, mu and D per cell: what the facet terms can evaluate."""
+        p = self.problem
+        self.W = compat.scalar_space(self.mesh, "DG", 0)
+        self._cell_dofs = self.W.dofmap.list.array
+        self.E = fem.Function(self.W, name="E")
+        self.lame_lambda = fem.Function(self.W, name="lambda")
+        self.lame_mu = fem.Function(self.W, name="mu")
+        for b in p.bodies:
+            dofs = self._cell_dofs[b.cells]
+            self.E.x.array[dofs] = b.params.E
+            self.lame_lambda.x.array[dofs] = b.params.lame_lambda
+            self.lame_mu.x.array[dofs] = b.params.lame_mu
+        self.D_cell = fem.Function(self.W, name="D_cell")
+        self._weights = p.qweights / p.qweights.sum()
+        self.sync_damage()
+
+    def sync_damage(self) -> None:
+        """Refresh ``D_cell`` (the cell mean of the quadrature damage ``D``); local + ghosts."""
+        means = self.problem.D.x.array.reshape(-1, self.problem.nq) @ self._weights
+        self.D_cell.x.array[self._cell_dofs] = means
+
+    def stress(self, w):
+        """The bulk's stress ``(1 - D_cell) C:eps(w)`` with per-cell material constants."""
+        params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
+        return (1 - self.D_cell) * self.problem.effective_stress(w, params)
+
+    def overlap_tolerance(self) -> float:
+        """An initial overlap below this (m) is rounding: OVERLAP_TOLERANCE x the extent."""
+        x = self.mesh.geometry.x
+        extent = self.comm.allreduce(float(np.ptp(x[:, 0]) + np.ptp(x[:, 1])) if len(x) else 0.0,
+                                     op=MPI.MAX)
+        return OVERLAP_TOLERANCE * extent
+
+    # --- sensors ----------------------------------------------------------------------------
+
+    def nodal(self) -> dict[str, np.ndarray]:
+        """Contact pressure, trial pressure and gap at the slave nodes owned by this rank.
+
+        The nodal value of a facet quantity ``f`` is its lumped projection on the
+        Lagrange space of the displacement's degree, ``int f phi_i ds / int phi_i ds``
+        with the contact quadrature (whose points are the nodes): the mean of the values
+        the adjacent facets see at the node, weighted by their lengths. That is the
+        quantity the nodal force balance sees: the facets' penalty stiffnesses (or Nitsche
+        stresses) differ, so the facet values at a shared node do.
+
+        Returns:
+            ``x`` (N, gdim) node coordinates, ``pressure``, ``trial_pressure`` and ``gap``
+            (N,), for the N owned slave nodes. ``trial_pressure`` is ``-P`` (Nitsche) or
+            ``-k g`` (penalty) before the positive part is taken: positive in contact,
+            negative outside it, so its zero crossing is the edge of the contact zone.
+        """
+        if self._nodal is None:
+            self._nodal = _SlaveNodes(self)
+        return self._nodal.values()
+
+    def width(self) -> float:
+        """Length of slave boundary where the pressure is positive, all pairs (m, 2D).
+
+        Along each facet the trial pressure is interpolated linearly between its nodes
+        (end nodes, and the midpoint for P2), so the edge of the contact zone can lie
+        between nodes.
+        """
+        self.nodal()
+        nodes = self._nodal
+        return positive_length(nodes.trial_pressure.x.array, nodes, self.comm)
+
+    def output_fields(self) -> list[fem.Function]:
+        """CG1 fields ``<prefix>_pressure`` and ``<prefix>_gap`` (0 off the slave nodes)."""
+        self.nodal()
+        return self._nodal.output_fields()
+
+
+class RigidContact(FacetTerms):
     """The contact terms of a problem against rigid obstacles, and their sensors.
 
     Built by :func:`add_terms` from a problem whose scene declares ``[[contact]]``.
@@ -183,8 +267,6 @@ class RigidContact:
         SceneError: A slave group is missing from the mesh, or a body overlaps an
             obstacle at the start.
     """
-
-    field_prefix = "contact"  # of the output fields (pairs of two bodies: "interface")
 
     def __init__(self, problem):
         self.problem = problem
@@ -203,23 +285,6 @@ class RigidContact:
         self._nodal = None
 
     # --- set-up ---------------------------------------------------------------------------
-
-    def _material_fields(self) -> None:
-        """DG0 copies of E, lambda, mu and D per cell: what the facet terms can evaluate."""
-        p = self.problem
-        self.W = compat.scalar_space(self.mesh, "DG", 0)
-        self._cell_dofs = self.W.dofmap.list.array
-        self.E = fem.Function(self.W, name="E")
-        self.lame_lambda = fem.Function(self.W, name="lambda")
-        self.lame_mu = fem.Function(self.W, name="mu")
-        for b in p.bodies:
-            dofs = self._cell_dofs[b.cells]
-            self.E.x.array[dofs] = b.params.E
-            self.lame_lambda.x.array[dofs] = b.params.lame_lambda
-            self.lame_mu.x.array[dofs] = b.params.lame_mu
-        self.D_cell = fem.Function(self.W, name="D_cell")
-        self._weights = p.qweights / p.qweights.sum()
-        self.sync_damage()
 
     def _pair(self, index: int, spec: Contact) -> ContactPair:
         p = self.problem
@@ -240,10 +305,7 @@ class RigidContact:
     def _check_initial_overlap(self) -> None:
         """No slave node may start inside its obstacle (beyond rounding)."""
         p = self.problem
-        x = self.mesh.geometry.x
-        extent = self.comm.allreduce(float(np.ptp(x[:, 0]) + np.ptp(x[:, 1])) if len(x) else 0.0,
-                                     op=MPI.MAX)
-        tol = OVERLAP_TOLERANCE * extent
+        tol = self.overlap_tolerance()
         coords = p.V.tabulate_dof_coordinates()[:, : self.gdim]
         fdim = self.mesh.topology.dim - 1
         for pair in self.pairs:
@@ -254,19 +316,7 @@ class RigidContact:
                 raise SceneError(pair.key, f"the group {pair.spec.slave!r} starts inside the "
                                            f"obstacle by {-worst:.3g} m (tolerance {tol:.1g} m)")
 
-    # --- damage -----------------------------------------------------------------------------
-
-    def sync_damage(self) -> None:
-        """Refresh ``D_cell`` (the cell mean of the quadrature damage ``D``); local + ghosts."""
-        means = self.problem.D.x.array.reshape(-1, self.problem.nq) @ self._weights
-        self.D_cell.x.array[self._cell_dofs] = means
-
     # --- forms ------------------------------------------------------------------------------
-
-    def stress(self, w):
-        """The bulk's stress ``(1 - D_cell) C:eps(w)`` with per-cell material constants."""
-        params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
-        return (1 - self.D_cell) * self.problem.effective_stress(w, params)
 
     def _terms(self):
         """The contact residual of every pair (see the module notes); sets the pairs' fields."""
@@ -327,41 +377,6 @@ class RigidContact:
         """Normal contact force: the sum over pairs of the resultant's magnitude (N)."""
         return float(sum(np.linalg.norm(f) for f in self.force_vectors()))
 
-    def nodal(self) -> dict[str, np.ndarray]:
-        """Contact pressure, trial pressure and gap at the slave nodes owned by this rank.
-
-        The nodal value of a facet quantity ``f`` is its lumped projection on the
-        Lagrange space of the displacement's degree, ``int f phi_i ds / int phi_i ds``
-        with the contact quadrature (whose points are the nodes): the mean of the values
-        the adjacent facets see at the node, weighted by their lengths. That is the
-        quantity the nodal force balance sees: the facets' penalty stiffnesses (or Nitsche
-        stresses) differ, so the facet values at a shared node do.
-
-        Returns:
-            ``x`` (N, gdim) node coordinates, ``pressure``, ``trial_pressure`` and ``gap``
-            (N,), for the N owned slave nodes. ``trial_pressure`` is ``-P`` (Nitsche) or
-            ``-k g`` (penalty) before the positive part is taken: positive in contact,
-            negative outside it, so its zero crossing is the edge of the contact zone.
-        """
-        if self._nodal is None:
-            self._nodal = _SlaveNodes(self)
-        return self._nodal.values()
-
-    def width(self) -> float:
-        """Length of slave boundary where the pressure is positive, all pairs (m, 2D).
-
-        Along each facet the trial pressure is interpolated linearly between its nodes
-        (end nodes, and the midpoint for P2), so the edge of the contact zone can lie
-        between nodes.
-        """
-        self.nodal()
-        nodes = self._nodal
-        return positive_length(nodes.trial_pressure.x.array, nodes, self.comm)
-
-    def output_fields(self) -> list[fem.Function]:
-        """CG1 fields ``contact_pressure`` and ``contact_gap`` (0 off the slave nodes)."""
-        self.nodal()
-        return self._nodal.output_fields()
 
 
 class _SlaveNodes:
@@ -372,7 +387,7 @@ class _SlaveNodes:
     (length-weighted) mean of the values the adjacent facets' quadrature sees there.
     """
 
-    def __init__(self, contact: RigidContact):
+    def __init__(self, contact: FacetTerms):
         import dolfinx.fem.petsc as fem_petsc
 
         self._fem_petsc = fem_petsc

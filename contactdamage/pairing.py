@@ -77,7 +77,6 @@ from dolfinx import fem
 
 from contactdamage import compat, contact, friction
 from contactdamage.scene import SceneError
-from contactdamage.sensors import positive_length
 
 SNAP = 1e-8  # offsets below SNAP * h are rounding: coincident nodes
 GAUSS = np.array([-1.0, 1.0]) / np.sqrt(3.0)  # 2-point Gauss on [-1, 1], weights 1
@@ -218,7 +217,7 @@ def projection_matrix(slave: tuple, master: tuple, kind: str, key: str = "contac
 # --- the coupled contact terms ----------------------------------------------------------------
 
 
-class TwoBodyContact:
+class TwoBodyContact(contact.FacetTerms):
     """The contact pairs of a problem whose master is a facet group of another body.
 
     Args:
@@ -234,6 +233,7 @@ class TwoBodyContact:
     def __init__(self, problem):
         self.problem = problem
         msh = problem.mesh
+        self.mesh, self.gdim = msh, msh.geometry.dim
         self.comm = problem.comm
         V = problem.V
         if problem.scene.model.degree != 1 or msh.geometry.dim != 2:
@@ -323,20 +323,7 @@ class TwoBodyContact:
     def _forms(self) -> None:
         p = self.problem
         msh, V, t = p.mesh, p.V, p.thickness
-        self.mesh, self.gdim = msh, msh.geometry.dim
-        W = compat.scalar_space(msh, "DG", 0)
-        self.E = fem.Function(W, name="E")
-        self.lame_lambda = fem.Function(W, name="lambda")
-        self.lame_mu = fem.Function(W, name="mu")
-        self._cell_dofs = W.dofmap.list.array
-        for b in p.bodies:
-            dofs = self._cell_dofs[b.cells]
-            self.E.x.array[dofs] = b.params.E
-            self.lame_lambda.x.array[dofs] = b.params.lame_lambda
-            self.lame_mu.x.array[dofs] = b.params.lame_mu
-        self.D_cell = fem.Function(W, name="D_cell")  # the slave cells' damage (Nitsche)
-        self._weights = p.qweights / p.qweights.sum()
-        self.sync_damage()
+        self._material_fields()  # E, Lame constants and the slave cells' damage (Nitsche)
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         n = ufl.FacetNormal(msh)
         self.metadata = {"quadrature_rule": "GLL", "quadrature_degree": 1}  # the facets' nodes
@@ -404,28 +391,15 @@ class TwoBodyContact:
                                 fem.form(ufl.derivative(r_s, self.u_m, du)))
         self._force_forms = [fem.form(q.pressure * t * q.ds) for q in self.pairs]
 
-    def stress(self, w):
-        """The bulk's stress ``(1 - D_cell) C:eps(w)`` with per-cell material constants."""
-        params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
-        return (1 - self.D_cell) * self.problem.effective_stress(w, params)
-
     def _check_initial_overlap(self) -> None:
         """No slave node may start inside the master body (beyond rounding)."""
-        x = self.mesh.geometry.x
-        extent = self.comm.allreduce(float(np.ptp(x[:, 0]) + np.ptp(x[:, 1])) if len(x) else 0.0,
-                                     op=MPI.MAX)
-        tol = contact.OVERLAP_TOLERANCE * extent
+        tol = self.overlap_tolerance()
         gap = self.nodal()["gap"]
         worst = self.comm.allreduce(float(np.min(gap, initial=np.inf)), op=MPI.MIN)
         if worst < -tol:
             names = " and ".join(f"{c.slave!r}/{c.master!r}" for _, c in self.entries)
             raise SceneError("contact", f"the bodies of {names} start overlapping by "
                                         f"{-worst:.3g} m (tolerance {tol:.1g} m)")
-
-    def sync_damage(self) -> None:
-        """Refresh ``D_cell`` (the cell mean of the quadrature damage ``D``); local + ghosts."""
-        means = self.problem.D.x.array.reshape(-1, self.problem.nq) @ self._weights
-        self.D_cell.x.array[self._cell_dofs] = means
 
     def _dirichlet_rows(self) -> np.ndarray:
         """Global numbers of the owned Dirichlet dofs (their rows get no contact coupling)."""
@@ -525,24 +499,6 @@ class TwoBodyContact:
         if self.friction.active:
             self.transfer(compat.petsc_vec(self.problem.u))
             self.friction.commit()
-
-    def nodal(self) -> dict[str, np.ndarray]:
-        """Pressure, trial pressure and gap at the owned slave nodes (as
-        :meth:`contactdamage.contact.RigidContact.nodal`, the gap to the master's points)."""
-        if self._nodal is None:
-            self._nodal = contact._SlaveNodes(self)
-        return self._nodal.values()
-
-    def width(self) -> float:
-        """Length of slave boundary in contact, all pairs (m): where the trial pressure is
-        positive, interpolated linearly along each facet."""
-        self.nodal()
-        return positive_length(self._nodal.trial_pressure.x.array, self._nodal, self.comm)
-
-    def output_fields(self) -> list[fem.Function]:
-        """CG1 fields ``interface_pressure`` and ``interface_gap`` (0 off the slave nodes)."""
-        self.nodal()
-        return self._nodal.output_fields()
 
     def destroy(self) -> None:
         for obj in (self.P, self._r, self._tmp):

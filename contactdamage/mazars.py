@@ -444,3 +444,92 @@ def damage_tangent(eps: np.ndarray, committed: MazarsState, params: MazarsParame
             tangent[:, i, j] = slope
             tangent[:, j, i] = tangent[:, i, j]
     return tangent
+
+
+def equivalent_strain_tangent(eps: np.ndarray, nu: float, state: str) -> np.ndarray:
+    """d(equivalent strain)/dε with respect to the strain as given to :func:`full_strain`.
+
+    ``ε̃ = sqrt(Σ <ε_i>₊²)`` is an isotropic function of the principal strains, so its
+    gradient is ``Σ_i <ε_i>₊ n_i ⊗ n_i / ε̃`` (zero where ``ε̃ = 0``); in plane stress the
+    out-of-plane strain ``-ν/(1-ν) tr ε`` adds its share to the in-plane diagonal.
+
+    Args:
+        eps: Strains (N, d, d), ``d`` = 2 in plane strain and plane stress, 3 in 3D.
+        nu: Poisson ratio (plane stress only).
+        state: One of :data:`STRAIN_STATES`.
+
+    Returns:
+        (N, d, d) symmetric tensors.
+    """
+    values, vectors = principal_strains(full_strain(eps, nu, state))
+    pos = np.maximum(values, 0.0)
+    norm = np.sqrt(np.sum(pos * pos, axis=1))
+    scale = np.divide(pos, norm[:, None], out=np.zeros_like(pos), where=norm[:, None] > 0)
+    grad3 = np.einsum("nk,nik,njk->nij", scale, vectors, vectors)
+    if state == "3d":
+        return grad3
+    grad = grad3[:, :2, :2].copy()
+    if state == "plane_stress":
+        grad += (-nu / (1.0 - nu) * grad3[:, 2, 2])[:, None, None] * np.eye(2)
+    return grad
+
+
+def driven_damage_tangents(eps: np.ndarray, committed: MazarsState, params: MazarsParameters,
+                           state: str, eps_driving: np.ndarray,
+                           step: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The two partial derivatives of :func:`update` when a nonlocal strain drives κ.
+
+    With ``κ = max(κ_n, ε̄)``, ``D`` depends on the local strain through the weights α and
+    on the driving strain ``ε̄`` through κ; the coupled (monolithic) Newton of the gradient
+    model needs both. Central differences of the whole update, as :func:`damage_tangent`.
+
+    Args:
+        eps: Strains as given to :func:`full_strain`, (N, d, d).
+        committed: History of the last converged step.
+        params: Material constants.
+        state: One of :data:`STRAIN_STATES`.
+        eps_driving: The driving (nonlocal) strain at the points, (N,).
+        step: Perturbation; defaults to 1e-6 κ0.
+
+    Returns:
+        ``(dD/dε at fixed ε̄, (N, d, d); dD/dε̄ at fixed ε, (N,))``.
+    """
+    h = 1e-6 * params.kappa0 if step is None else step
+    eps_driving = np.asarray(eps_driving, dtype=float)
+    history = loading_branch(committed, eps_driving, h)
+    d = eps.shape[1]
+    tangent = np.zeros_like(eps)
+    for i in range(d):
+        for j in range(i, d):
+            de = np.zeros((d, d))
+            de[i, j] = de[j, i] = 0.5 * h if i != j else h
+            plus = update(full_strain(eps + de, params.nu, state), history, params,
+                          eps_driving).D
+            minus = update(full_strain(eps - de, params.nu, state), history, params,
+                           eps_driving).D
+            tangent[:, i, j] = tangent[:, j, i] = (plus - minus) / (2 * h)
+    eps3 = full_strain(eps, params.nu, state)
+    plus = update(eps3, history, params, eps_driving + h).D
+    minus = update(eps3, history, params, eps_driving - h).D
+    return tangent, (plus - minus) / (2 * h)
+
+
+def loading_branch(committed: MazarsState, eps_driving: np.ndarray, h: float) -> MazarsState:
+    """The history to differentiate :func:`update` with: the loading branch at the front.
+
+    A point whose driving strain is within ``2 h`` of its history ``κ_n`` sits on the kink
+    of ``κ = max(κ_n, ε̄)``; central differences there return half the loading slope, and
+    at the start of every step the whole damage front sits there. Newton then converges
+    linearly or cycles between loading and unloading (docs/stability.md). At those points
+    the history is moved below the driving strain (``κ_n - 4 h``, no damage to clip
+    against), so the differences take the loading branch on both sides, as the
+    consistent tangent of a loading step does. Elsewhere the history is unchanged.
+    """
+    front = np.abs(eps_driving - committed.kappa) <= 2 * h
+    if not front.any():
+        return committed
+    moved = committed.copy()
+    moved.kappa[front] = np.minimum(committed.kappa[front], eps_driving[front]) - 4 * h
+    for values in (moved.D, moved.D_t, moved.D_c):
+        values[front] = 0.0
+    return moved

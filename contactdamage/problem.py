@@ -23,7 +23,7 @@ from dolfinx import mesh as dmesh
 
 from contactdamage import compat, contact, mazars, pairing
 from contactdamage.geometry import MeshData
-from contactdamage.nonlocal_ import make_regularisation
+from contactdamage.nonlocal_ import GradientSmoother, make_regularisation
 from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError
 
 
@@ -106,9 +106,16 @@ class DamageProblem:
         # Newton on the local model: damage follows u inside the residual, and the Jacobian
         # gets the tangent term with G = dD/dε at the points.
         self.newton = scene.solver.scheme == "newton"
+        # Newton on the gradient model is monolithic: eps_bar is an unknown beside u, and
+        # D depends on both (dD/deps = G at fixed eps_bar, dD/deps_bar = H; N = deps_eq/deps).
+        self.monolithic = self.newton and isinstance(self.regularisation, GradientSmoother)
         if self.newton:
-            self.G = fem.Function(compat.quadrature_tensor_space(msh, self.qdeg,
-                                                                 (self.gdim, self.gdim)))
+            tensor_space = compat.quadrature_tensor_space(msh, self.qdeg, (self.gdim, self.gdim))
+            self.G = fem.Function(tensor_space)
+        if self.monolithic:
+            self._e_committed = np.zeros_like(self.regularisation.field.x.array)
+            self.H = fem.Function(self.Q)
+            self.N = fem.Function(tensor_space)
 
         self.load_factor = fem.Constant(msh, PETSc.ScalarType(0.0))
         # The loading's share of its value: the load factor, or held at 1 past loading.ramp_to.
@@ -185,6 +192,8 @@ class DamageProblem:
                 dofs = self._component_dofs(c, dim, entities)
                 bcs.append(fem.dirichletbc(value, dofs, sub))
         lo = self.scene.loading
+        if lo.kind == "none":  # loaded by obstacles and ramped supports alone
+            return bcs, np.zeros(0, dtype=np.int32)
         facets = self._facets(lo.group, "loading.group")
         loaded_dofs = self._component_dofs(lo.component, fdim, facets)
         if lo.kind == "displacement":
@@ -283,6 +292,76 @@ class DamageProblem:
         self.internal_form = fem.form(internal)
         self.residual_form = fem.form(residual)
         self.jacobian_form = fem.form(jacobian)
+        if self.monolithic:
+            self._nonlocal_forms(v, du)
+        if self.newton:
+            self._dissipation_forms(v)
+
+    def _dissipation_forms(self, v) -> None:
+        """The damage dissipation of the step and its gradient, for dissipation control.
+
+        ``phi = sum_b int Y (D - D_n) t dx`` with ``Y = 1/2 eps:C:eps`` (the energy release
+        rate of Mazars' secant law) and ``D_n`` the committed damage. Its gradient is
+        ``int ((D - D_n) sigma~(u):eps(v) + Y G:eps(v)) t dx`` over u and, monolithic,
+        ``int Y H w t dx`` over eps_bar.
+        """
+        t = self.thickness
+        self.D_committed = fem.Function(self.Q, name="D_committed")
+        growth = self.D - self.D_committed
+        phi, grad_u, grad_e = 0, 0, 0
+        for b in self.bodies:
+            sig = self.effective_stress(self.u, b.params)
+            Y = 0.5 * ufl.inner(sig, ufl.sym(ufl.grad(self.u)))
+            phi += Y * growth * t * self.dx(b.tag)
+            grad_u += (growth * ufl.inner(sig, ufl.sym(ufl.grad(v)))
+                       + Y * ufl.inner(self.G, ufl.sym(ufl.grad(v)))) * t * self.dx(b.tag)
+            if self.monolithic:
+                w = ufl.TestFunction(self.regularisation.field.function_space)
+                grad_e += Y * self.H * w * t * self.dx(b.tag)
+        self.dissipation_form = fem.form(phi)
+        self.stored_energy_form = fem.form(sum(
+            0.5 * (1 - self.D) * ufl.inner(self.effective_stress(self.u, b.params),
+                                           ufl.sym(ufl.grad(self.u))) * t * self.dx(b.tag)
+            for b in self.bodies))
+        self.dissipation_gradient_forms = (fem.form(grad_u),
+                                           fem.form(grad_e) if self.monolithic else None)
+
+    def stored_energy(self) -> float:
+        """``int 1/2 (1 - D) eps:C:eps t dx`` of the current state (J/m in 2D; all ranks)."""
+        return self.comm.allreduce(fem.assemble_scalar(self.stored_energy_form), op=MPI.SUM)
+
+    def step_dissipation(self) -> float:
+        """``phi`` of the current trial state (J/m in 2D; all ranks)."""
+        return self.comm.allreduce(fem.assemble_scalar(self.dissipation_form), op=MPI.SUM)
+
+    def _nonlocal_forms(self, v, du) -> None:
+        """Residual and Jacobian blocks of the gradient equation as an unknown of Newton.
+
+        ``R_e(w) = s (int eps_bar w + c grad eps_bar . grad w dx - int eps_eq(u) w dx)``,
+        scaled by ``s = E t / l_c`` so that it is a force like the displacement residual
+        (one tolerance serves both). Blocks: ``J_ue = -int sigma~(u):eps(v) H d(eps_bar) t``,
+        ``J_eu = -s int N:eps(du) w``, ``J_ee = dR_e/d(eps_bar)`` (constant).
+        """
+        e = self.regularisation.field
+        S = e.function_space
+        w, de = ufl.TestFunction(S), ufl.TrialFunction(S)
+        E = max(b.params.E for b in self.bodies)
+        scale = fem.Constant(self.mesh, PETSc.ScalarType(E * self.thickness
+                                                           / self.scene.model.length))
+        c = fem.Constant(self.mesh, PETSc.ScalarType(self.regularisation.c))
+        dx_exact = ufl.dx(domain=self.mesh)
+        dxq = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": self.qdeg,
+                                                 "quadrature_scheme": "default"})
+        r_e = scale * ((e * w + c * ufl.inner(ufl.grad(e), ufl.grad(w))) * dx_exact
+                       - self._eps_eq_q * w * dxq)
+        t = self.thickness
+        j_ue = -sum(ufl.inner(self.effective_stress(self.u, b.params), ufl.sym(ufl.grad(v)))
+                    * self.H * de * t * self.dx(b.tag) for b in self.bodies)
+        self.nonlocal_residual_form = fem.form(r_e)
+        self.coupling_forms = (fem.form(j_ue),
+                               fem.form(-scale * ufl.inner(self.N, ufl.sym(ufl.grad(du)))
+                                        * w * dxq),
+                               fem.form(ufl.derivative(r_e, e, de)))
 
     # --- load -----------------------------------------------------------------------------
 
@@ -341,6 +420,8 @@ class DamageProblem:
         previous = self.trial.D.copy()
         strains3 = {}
         tangent = np.zeros_like(eps) if self.newton else None
+        if self.monolithic:
+            slope, strain_tangent = np.zeros(len(eps)), np.zeros_like(eps)
         for b in self.bodies:
             strains3[b.name] = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
             self.eps_eq[b.points] = mazars.equivalent_strain(strains3[b.name])
@@ -350,11 +431,19 @@ class DamageProblem:
             new = mazars.update(strains3[b.name], committed, b.params,
                                 eps_driving=driving[b.points])
             _put(self.trial, b.points, new)
-            if self.newton:
+            if self.monolithic:
+                tangent[b.points], slope[b.points] = mazars.driven_damage_tangents(
+                    eps[b.points], committed, b.params, self.hypothesis, driving[b.points])
+                strain_tangent[b.points] = mazars.equivalent_strain_tangent(
+                    eps[b.points], b.params.nu, self.hypothesis)
+            elif self.newton:
                 tangent[b.points] = mazars.damage_tangent(eps[b.points], committed, b.params,
                                                           self.hypothesis)
         if self.newton:
             self.G.x.array[:] = tangent.ravel()
+        if self.monolithic:
+            self.H.x.array[:] = slope
+            self.N.x.array[:] = strain_tangent.ravel()
         self.D.x.array[:] = self.trial.D
         local = float(np.max(np.abs(self.trial.D - previous), initial=0.0))
         return self.comm.allreduce(local, op=MPI.MAX)
@@ -364,7 +453,10 @@ class DamageProblem:
         if self.regularisation is None:
             return self.eps_eq
         self._eps_eq_q.x.array[:] = self.eps_eq
-        self.regularisation.regularise(self._eps_eq_q, self.nonlocal_strain)
+        if self.monolithic:  # eps_bar is an unknown of Newton: evaluate it, do not solve
+            self.nonlocal_strain.x.array[:] = self.regularisation.at_quadrature_points()
+        else:
+            self.regularisation.regularise(self._eps_eq_q, self.nonlocal_strain)
         return self.nonlocal_strain.x.array
 
     def destroy(self) -> None:
@@ -377,6 +469,10 @@ class DamageProblem:
     def commit_history(self) -> None:
         """Accept the trial state as the history of the converged step."""
         self.committed = self.trial.copy()
+        if self.newton:
+            self.D_committed.x.array[:] = self.committed.D
+        if self.monolithic:
+            self._e_committed = self.regularisation.field.x.array.copy()
         if self.contact is not None:
             self.contact.commit()
         if self.pairing is not None:
@@ -386,6 +482,8 @@ class DamageProblem:
         """Drop the trial state (a step is being retried)."""
         self.trial = self.committed.copy()
         self.D.x.array[:] = self.trial.D
+        if self.monolithic:
+            self.regularisation.field.x.array[:] = self._e_committed
 
     # --- measurements -----------------------------------------------------------------------
 
@@ -407,10 +505,25 @@ class DamageProblem:
         lo = self.scene.loading
         if lo.kind == "displacement":
             return float(self.imposed.value), self.reaction()
+        if lo.kind == "none":
+            return self._obstacle_point()
         area = self.comm.allreduce(fem.assemble_scalar(self._area_form), op=MPI.SUM)
         mean = self.comm.allreduce(fem.assemble_scalar(self._mean_disp_form), op=MPI.SUM) / area
         force = self.comm.allreduce(fem.assemble_scalar(self._load_form), op=MPI.SUM)
         return mean, -force
+
+    def _obstacle_point(self) -> tuple[float, float]:
+        """(travel, force) of the first moving rigid obstacle (0, 0 without one): how far it
+        has moved along its motion (m) and the contact force it exerts along that direction
+        (N; positive when it pushes the body along its motion, as a punch does)."""
+        pairs = [] if self.contact is None else self.contact.pairs
+        for pair, force in zip(pairs, self.contact.force_vectors() if pairs else [], strict=True):
+            motion = pair.obstacle.motion
+            length = float(np.linalg.norm(motion))
+            if length > 0:
+                travel = pair.obstacle.motion_scale(float(self.load_factor.value)) * length
+                return travel, float(force @ motion) / length
+        return 0.0, 0.0
 
     def num_dofs(self) -> int:
         """Global number of displacement dofs."""

@@ -139,6 +139,9 @@ class Solver:
     damage_acceleration: str = "anderson"
     max_step_cuts: int = 6
     growth_iterations: int = 5
+    path: str = "auto"
+    max_steps: int = 2000
+    max_wall_time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -299,7 +302,7 @@ CELLS = ("triangle", "quadrilateral")
 DIAGONALS = ("left", "right", "alternate")
 HYPOTHESES = ("plane_stress", "plane_strain", "3d")
 REGULARISATIONS = ("local", "gradient", "integral")
-LOAD_KINDS = ("displacement", "pressure")
+LOAD_KINDS = ("displacement", "pressure", "none")
 LINEAR_SOLVERS = ("mumps", "lu", "gamg")
 PRESETS = {"compression": mazars.COMPRESSION, "tension": mazars.TENSION}
 
@@ -469,10 +472,23 @@ def _check_loading(lo: Loading, dim: int) -> None:
     _one_of("loading.component", lo.component, COMPONENTS[:dim])
     if lo.steps < 1:
         raise SceneError("loading.steps", f"must be >= 1, got {lo.steps}")
-    if lo.value == 0:
+    if lo.value == 0 and lo.kind != "none":
         raise SceneError("loading.value", "must be non-zero")
     if not 0 < lo.ramp_to <= 1:
         raise SceneError("loading.ramp_to", f"must be in (0, 1], got {lo.ramp_to!r}")
+
+
+def _check_default_loading(data: dict, loading: Loading, contacts: tuple) -> None:
+    """A scene without ``[loading]`` gets the default displacement of ``top``: refuse it
+    where ``top`` is a contact boundary (a punch scene that forgot ``kind = "none"``)."""
+    if "loading" in data:
+        return
+    for c in contacts:
+        if loading.group in (c.slave, c.master):
+            raise SceneError("loading", f"no [loading] section, and the default (a displacement "
+                                        f"of {loading.group!r}) would act on a contact boundary; "
+                                        "give [loading] kind = \"none\" to load by obstacles "
+                                        "and supports alone")
 
 
 def _check_solver(s: Solver) -> None:
@@ -486,6 +502,12 @@ def _check_solver(s: Solver) -> None:
             raise SceneError(f"solver.{name}", f"must be >= 1, got {getattr(s, name)}")
     if s.max_step_cuts < 0:
         raise SceneError("solver.max_step_cuts", f"must be >= 0, got {s.max_step_cuts}")
+    _one_of("solver.path", s.path, ("auto", "load"))
+    if s.max_steps < 1:
+        raise SceneError("solver.max_steps", f"must be >= 1, got {s.max_steps}")
+    if not s.max_wall_time >= 0:
+        raise SceneError("solver.max_wall_time", f"must be >= 0 (s; 0: no limit), got "
+                                                 f"{s.max_wall_time}")
 
 
 CONTROL_KINDS = ("opening", "strain", "strain_increment")
@@ -620,9 +642,9 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
     _check_loading(loading, dim)
     solver = _build(Solver, data.get("solver", {}), "solver")
     _check_solver(solver)
-    if solver.scheme == "newton" and model.regularisation != "local":
-        raise SceneError("solver.scheme", "'newton' is for the local model; nonlocal models "
-                                          "use 'staggered'")
+    if solver.scheme == "newton" and model.regularisation == "integral":
+        raise SceneError("solver.scheme", "'newton' is for the local and gradient models; "
+                                          "the integral model uses 'staggered'")
     output = _build(Output, data.get("output", {}), "output")
     _check_output(output)
     contact_tables = data.get("contact", [])
@@ -631,6 +653,7 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
             raise SceneError(f"contact[{i}]", "give exactly one of obstacle (rigid) and master "
                                               "(a facet group of another body)")
     contacts = _build_array(Contact, contact_tables, "contact", _check_contact, dim)
+    _check_default_loading(data, loading, contacts)
     control = None
     if "control" in data:
         control = _build(Control, data["control"], "control")

@@ -48,9 +48,30 @@ def _set_from_options(snes: PETSc.SNES, prefix: str, defaults: dict) -> None:
 # the stepping go round in circles at a snap-back).
 MIN_INCREMENT = 1e-9
 
+# A Newton update below this fraction of the solution is round-off: the iterate cannot get
+# closer, whatever its residual says (see NewtonTest).
+ROUND_OFF_STEP = 1e-12
+
+
+# The staggered loop has stalled when this many sweeps in a row bring no halving of the
+# best damage change before them (DamageFixedPoint.stalled).
+STALL_WINDOW = 40
+
+# A load step that dissipates more than this fraction of the energy stored at its start
+# has jumped across a snap-back (run_load_steps hands over to dissipation control).
+JUMP_FRACTION = 0.1
+
+# How closely a dissipation-controlled step meets its dissipation: the constraint only
+# parametrises the path, and near the kinks of D = max(D_n, ...) Newton meets it slowly.
+DISSIPATION_TOLERANCE = 1e-2
+
 
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
+
+
+class NothingToDissipate(StepFailure):
+    """A dissipation-controlled step found nothing left to damage: load control must go on."""
 
 
 @dataclass
@@ -84,6 +105,95 @@ def _linear_solver_options(kind: str) -> dict:
     if kind == "mumps":
         return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
     return {"ksp_type": "preonly", "pc_type": "lu"}
+
+
+_REASONS = {-1: "the residual could not be evaluated", -2: "too many residual evaluations",
+            -3: "the linear solve failed", -4: "the residual became NaN",
+            -5: "the iteration limit was reached", -6: "the line search failed",
+            -7: "the inner solve failed", -8: "the local minimum is not a root",
+            -9: "the residual grew past the divergence tolerance",
+            -11: "the trust region shrank to nothing"}
+
+
+class NewtonTest:
+    """The convergence test of a Newton SNES, and a record of its residuals to explain a
+    failure in words.
+
+    PETSc's default test (absolute and relative residual, iteration count, divergence),
+    plus convergence at round-off: a penalty stiffness of 100 E/h meeting a cell damaged to
+    0.98 makes the Jacobian so ill-conditioned that the residual floor of a backward-stable
+    solve (about 1e3 eps |J| |u|) can sit above an absolute tolerance of 1e-10 |f_int|.
+    Newton then alternates between two residuals with updates of 1e-14 |u| until it runs
+    out of iterations (the punch scene, docs/stability.md). An update that small is the
+    end of Newton; the iterate is accepted if its residual is below the step's own
+    equilibrium tolerance (``solver.residual_tolerance`` |f_int|).
+
+    Args:
+        dtol: Divergence tolerance (``|F| > dtol |F_0|`` diverges; <= 0: never).
+    """
+
+    def __init__(self, dtol: float):
+        self.dtol = dtol
+        self.atol = 0.0
+        self.loose = np.inf
+        self.residuals: list[float] = []
+
+    def set_scale(self, solver, scale: float) -> None:
+        """Tolerances of the next solve for internal forces of norm ``scale`` (N)."""
+        self.atol = max(solver.snes_atol, solver.snes_rtol * scale)
+        self.loose = max(self.atol, solver.residual_tolerance * scale)
+        self.residuals = []
+
+    def __call__(self, snes, it, norms) -> int:
+        xnorm, ynorm, fnorm = norms
+        rtol, atol, _, max_it = snes.getTolerances()
+        if it == 0:
+            self.residuals = []
+        self.residuals.append(fnorm)
+        f0 = self.residuals[0]
+        if not math.isfinite(fnorm):
+            return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+        if fnorm <= atol:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
+        if it > 0 and fnorm <= rtol * f0:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE
+        if self.settled(it, fnorm, ynorm, xnorm):
+            return PETSc.SNES.ConvergedReason.CONVERGED_SNORM_RELATIVE
+        if it >= max_it:
+            return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+        if self.dtol > 0 and it > 0 and fnorm > self.dtol * f0:
+            return PETSc.SNES.ConvergedReason.DIVERGED_DTOL
+        return PETSc.SNES.ConvergedReason.ITERATING
+
+    def settled(self, it: int, fnorm: float, ynorm: float, xnorm: float) -> bool:
+        """Newton can get no closer, and the residual meets the step's equilibrium
+        tolerance: the update is at round-off, or the residual has stopped falling (it is
+        above half the best one before it), as it does at a kink of the damage law that
+        Newton steps across and back (``D = max(D_n, alpha_t D_t + alpha_c D_c)`` where the
+        weights change at fixed kappa; docs/stability.md). Needs ``self.residuals`` to end
+        with ``fnorm``."""
+        if it == 0 or fnorm > self.loose:
+            return False
+        if ynorm <= ROUND_OFF_STEP * xnorm:
+            return True
+        return it >= 2 and fnorm > 0.5 * min(self.residuals[:-1])
+
+    def describe(self, reason: int, iterations: int) -> str:
+        """Why a solve ended, in words, with its residual history."""
+        what = _REASONS.get(reason, f"PETSc reason {reason}")
+        r = self.residuals
+        if not r:
+            return f"Newton stopped before its first residual ({what})"
+        tail = r[-6:]
+        if len(tail) >= 4 and max(tail) <= 1.5 * min(tail):
+            how = (f"the residual stagnated at {tail[-1]:.2e} N (tolerance {self.atol:.2e} N; "
+                   "a Jacobian that does not match the residual, or a cycling active set)")
+        elif len(r) >= 2 and r[-1] > r[0]:
+            how = f"the residual grew from {r[0]:.2e} to {r[-1]:.2e} N"
+        else:
+            how = (f"the residual fell from {r[0]:.2e} to {r[-1]:.2e} N, short of "
+                   f"{self.atol:.2e} N")
+        return f"Newton failed after {iterations} iterations: {what}; {how}"
 
 
 class DisplacementSolver:
@@ -123,6 +233,8 @@ class DisplacementSolver:
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
             defaults["snes_divergence_tolerance"] = -1
         _set_from_options(self.snes, prefix, defaults)
+        self.test = self.convergence_test(prefix, defaults)
+        self.snes.setConvergenceTest(self.test)
         self.fallback = None
         if problem.contact is not None or problem.pairing is not None:
             # Semismooth Newton without a line search is fast on contact, but it can
@@ -137,6 +249,16 @@ class DisplacementSolver:
                                         max_it=4 * s.snes_max_it)
             _set_from_options(self.fallback, prefix + "fallback_",
                               {**defaults, "snes_type": "newtontr"})
+            self.fallback_test = self.convergence_test(prefix + "fallback_", defaults)
+            self.fallback.setConvergenceTest(self.fallback_test)
+
+    @staticmethod
+    def convergence_test(prefix: str, defaults: dict) -> NewtonTest:
+        """A :class:`NewtonTest` with the divergence tolerance the options give."""
+        # petsc4py 3.18 cannot read the divergence tolerance back: take it as it was set.
+        dtol = PETSc.Options().getReal(prefix + "snes_divergence_tolerance",
+                                       defaults.get("snes_divergence_tolerance", 1e4))
+        return NewtonTest(dtol)
 
     def _residual(self, snes, x, b) -> None:
         p = self.problem
@@ -176,21 +298,23 @@ class DisplacementSolver:
         # The absolute tolerance follows the size of the forces: a good predictor can start
         # SNES at a residual that a fixed relative tolerance could never reduce further.
         s = self.problem.scene.solver
-        atol = max(s.snes_atol, s.snes_rtol * self.internal_force_norm())
-        self.snes.setTolerances(atol=atol)
+        scale = self.internal_force_norm()
+        self.test.set_scale(s, scale)
+        self.snes.setTolerances(atol=self.test.atol)
         guess = self.x.copy() if self.fallback is not None else None
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
         iterations = self.snes.getIterationNumber()
-        message = f"SNES diverged (reason {reason}) after {iterations} iterations"
+        message = "displacement " + self.test.describe(reason, iterations)
         if reason <= 0 and self.fallback is not None:
             guess.copy(self.x)  # start again from the same guess
-            self.fallback.setTolerances(atol=atol)
+            self.fallback_test.set_scale(s, scale)
+            self.fallback.setTolerances(atol=self.fallback_test.atol)
             self.fallback.solve(None, self.x)
             reason = self.fallback.getConvergedReason()
-            iterations += self.fallback.getIterationNumber()
-            message += (f", then the trust-region fallback (reason {reason}) after "
-                        f"{self.fallback.getIterationNumber()}")
+            its = self.fallback.getIterationNumber()
+            iterations += its
+            message += "; then the trust-region " + self.fallback_test.describe(reason, its)
         if guess is not None:
             guess.destroy()
         if reason <= 0:
@@ -198,6 +322,25 @@ class DisplacementSolver:
         self.x.copy(u_vec)
         compat.scatter_forward(self.problem.u)
         return iterations
+
+    # --- the state as one vector, for the bordered Newton of DissipationControl ---------
+
+    def state_vector(self) -> PETSc.Vec:
+        """A copy of the current state (here: u)."""
+        return compat.petsc_vec(self.problem.u).copy()
+
+    def evaluate(self, x: PETSc.Vec, F: PETSc.Vec) -> None:
+        """The residual at state ``x`` (which becomes the problem's state)."""
+        self._residual(None, x, F)
+
+    def jacobian(self) -> PETSc.Mat:
+        """The Jacobian at the state last evaluated."""
+        self._jacobian(None, None, self.A, self.A)
+        return self.A
+
+    def dissipation_gradient(self, c: PETSc.Vec) -> None:
+        """d(step dissipation)/d(state) at the state last evaluated, into ``c``."""
+        _assemble_into(c, self.problem.dissipation_gradient_forms[0])
 
     def residual_norm(self) -> float:
         """Norm of the free-dof residual at the current ``u`` and damage."""
@@ -222,6 +365,277 @@ class DisplacementSolver:
             self.A_bulk.destroy()
         self.b.destroy()
         self.x.destroy()
+
+
+class MonolithicSolver:
+    """Newton on the displacement and the gradient model's nonlocal strain together.
+
+    The unknown is ``x = (u, eps_bar)``; ``D`` follows both inside the residual and the
+    Jacobian holds the consistent damage tangent (``problem.G``, ``H``, ``N``) besides the
+    contact terms, so a load step is one semismooth Newton solve instead of the staggered
+    loop's fixed point on ``D``. The displacement block (bulk, rigid contact, two-body
+    pairing, friction and Dirichlet rows) is :class:`DisplacementSolver`'s own; the blocks
+    are held in a PETSc MatNest and converted to one AIJ matrix for the direct solver. On
+    each rank ``x`` holds the owned u dofs, then the owned eps_bar dofs: the layout of the
+    nest's default index sets.
+
+    It has the interface the stepper uses (``solve``, ``residual_norm``,
+    ``internal_force_norm``, ``destroy``).
+
+    Args:
+        problem: A problem with ``problem.monolithic`` set.
+        prefix: PETSc options prefix (``-cd_mono_snes_monitor`` ...).
+    """
+
+    def __init__(self, problem: DamageProblem, prefix: str = "cd_mono_"):
+        self.problem = problem
+        self.displacement = DisplacementSolver(problem)
+        s = problem.scene.solver
+        self.e = problem.regularisation.field
+        j_ue, j_eu, j_ee = problem.coupling_forms
+        self.A_ue = fem_petsc.create_matrix(j_ue)
+        self.A_eu = fem_petsc.create_matrix(j_eu)
+        self.A_ee = fem_petsc.assemble_matrix(j_ee)
+        self.A_ee.assemble()
+        self._assemble_coupling()
+        self.b_e = fem_petsc.create_vector(problem.nonlocal_residual_form)
+        self._x_u = compat.petsc_vec(problem.u).duplicate()
+        d = self.displacement
+        d._jacobian(None, None, d.A, d.A)  # the nest needs assembled blocks
+        self.nest = PETSc.Mat().createNest([[d.A, self.A_ue], [self.A_eu, self.A_ee]],
+                                           comm=problem.comm)
+        self.J = self.nest.convert("aij", PETSc.Mat())  # a new matrix (no out: in place)
+        self.n_u = d.b.getLocalSize()
+        n_e = self.b_e.getLocalSize()
+        self.x = PETSc.Vec().createMPI((self.n_u + n_e, PETSc.DECIDE), comm=problem.comm)
+        self.F = self.x.duplicate()
+        self.snes = PETSc.SNES().create(problem.comm)
+        self.snes.setOptionsPrefix(prefix)
+        self.snes.setFunction(self._residual, self.F)
+        self.snes.setJacobian(self._jacobian, self.J)
+        self.snes.setTolerances(rtol=s.snes_rtol, atol=s.snes_atol, stol=0.0,
+                                max_it=s.snes_max_it)
+        defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
+                    "snes_divergence_tolerance": -1,
+                    **_linear_solver_options(s.linear_solver)}
+        _set_from_options(self.snes, prefix, defaults)
+        self.test = d.convergence_test(prefix, defaults)
+        self.snes.setConvergenceTest(self.test)
+
+    def _assemble_coupling(self) -> None:
+        j_ue, j_eu, _ = self.problem.coupling_forms
+        bcs = self.problem.bcs
+        for A, form in ((self.A_ue, j_ue), (self.A_eu, j_eu)):
+            A.zeroEntries()
+            fem_petsc.assemble_matrix(A, form, bcs=bcs)  # zero rows / columns of fixed dofs
+            A.assemble()
+
+    def _split(self, x: PETSc.Vec) -> None:
+        """Write ``x`` into u (through the work vector) and eps_bar, ghosts included."""
+        self._x_u.array[:] = x.array_r[: self.n_u]
+        self._x_u.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        e_vec = compat.petsc_vec(self.e)
+        e_vec.array[:] = x.array_r[self.n_u:]
+        compat.scatter_forward(self.e)
+
+    def _residual(self, snes, x, F) -> None:
+        self._split(x)
+        d = self.displacement
+        d._residual(snes, self._x_u, d.b)  # u and D from this iterate (problem.newton)
+        b_e = self.b_e
+        with b_e.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(b_e, self.problem.nonlocal_residual_form)
+        b_e.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        F.array[: self.n_u] = d.b.array_r
+        F.array[self.n_u:] = b_e.array_r
+
+    def _jacobian(self, snes, x, J, P) -> None:
+        d = self.displacement
+        d._jacobian(snes, self._x_u, d.A, d.A)
+        self._assemble_coupling()
+        self.nest.assemble()
+        self.nest.convert("aij", J)
+
+    def _pack(self) -> None:
+        self.x.array[: self.n_u] = compat.petsc_vec(self.problem.u).array_r
+        self.x.array[self.n_u:] = compat.petsc_vec(self.e).array_r
+
+    def solve(self) -> int:
+        """Newton from the current u and eps_bar; returns its iteration count.
+
+        Raises:
+            StepFailure: Newton failed.
+        """
+        d = self.displacement
+        self._pack()
+        self.test.set_scale(self.problem.scene.solver, d.internal_force_norm())
+        self.snes.setTolerances(atol=self.test.atol)
+        self.snes.solve(None, self.x)
+        reason = self.snes.getConvergedReason()
+        iterations = self.snes.getIterationNumber()
+        if reason <= 0:  # the stepper restores u and eps_bar (problem.restore_history)
+            raise StepFailure("coupled " + self.test.describe(reason, iterations))
+        self._split(self.x)
+        self._x_u.copy(compat.petsc_vec(self.problem.u))
+        compat.scatter_forward(self.problem.u)
+        return iterations
+
+    def state_vector(self) -> PETSc.Vec:
+        """A copy of the current state (u, eps_bar)."""
+        self._pack()
+        return self.x.copy()
+
+    def evaluate(self, x: PETSc.Vec, F: PETSc.Vec) -> None:
+        """The residual at state ``x`` (which becomes the problem's state)."""
+        self._residual(None, x, F)
+        self._x_u.copy(compat.petsc_vec(self.problem.u))
+
+    def jacobian(self) -> PETSc.Mat:
+        """The Jacobian at the state last evaluated."""
+        self._jacobian(None, None, self.J, self.J)
+        return self.J
+
+    def dissipation_gradient(self, c: PETSc.Vec) -> None:
+        """d(step dissipation)/d(u, eps_bar) at the state last evaluated, into ``c``."""
+        grad_u, grad_e = self.problem.dissipation_gradient_forms
+        d = self.displacement
+        _assemble_into(d.b, grad_u)
+        _assemble_into(self.b_e, grad_e)
+        c.array[: self.n_u] = d.b.array_r
+        c.array[self.n_u:] = self.b_e.array_r
+
+    def residual_norm(self) -> float:
+        """Norm of the displacement residual at the current state."""
+        return self.displacement.residual_norm()
+
+    def internal_force_norm(self) -> float:
+        """Norm of the internal force vector (see :class:`DisplacementSolver`)."""
+        return self.displacement.internal_force_norm()
+
+    def destroy(self) -> None:
+        for obj in (self.snes, self.nest, self.J, self.A_ue, self.A_eu, self.A_ee, self.b_e,
+                    self._x_u, self.x, self.F):
+            obj.destroy()
+        self.displacement.destroy()
+
+
+def _assemble_into(b: PETSc.Vec, form) -> None:
+    """Assemble a linear form into ``b`` (zeroed first), ghost contributions added."""
+    with b.localForm() as local:
+        local.set(0.0)
+    fem_petsc.assemble_vector(b, form)
+    b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+
+class DissipationControl:
+    """A load step that dissipates a prescribed energy: the load factor is an unknown.
+
+    The dissipation-based arc length of Gutiérrez (2004) and Verhoosel, Remmers & Gutiérrez
+    (2009), in its general form: the step's constraint is ``phi(x) = dtau`` with
+    ``phi = int Y (D - D_n) t dx`` the damage dissipation (``problem.step_dissipation``).
+    Newton on ``(x, lam)`` solves the bordered system
+
+        J dx + F_lam dlam = -F,   c . dx = dtau - phi,   c = dphi/dx,
+
+    by two solves with one factorisation: ``a = J^-1 F``, ``b = J^-1 F_lam``,
+    ``dlam = (phi - dtau - c.a) / (c.b)``, ``dx = -a - dlam b``. ``F_lam`` is a forward
+    difference of the residual in ``lam``, so any load enters alike: a pressure, an imposed
+    displacement, an obstacle's motion. Contact and friction are in ``F`` and ``J`` (the
+    active set is updated at every iterate, semismooth), not in the constraint. Past a
+    peak ``lam`` falls where the structure snaps back, which load or displacement control
+    cannot follow.
+
+    Args:
+        problem: A problem with a Newton scheme (``problem.newton``).
+        solver: Its :class:`DisplacementSolver` or :class:`MonolithicSolver`.
+    """
+
+    def __init__(self, problem: DamageProblem, solver, prefix: str = "cd_arc_"):
+        self.problem = problem
+        self.solver = solver
+        s = problem.scene.solver
+        self.max_it = s.snes_max_it
+        x = solver.state_vector()
+        self.F, self.F_lam, self.a, self.b, self.c = (x.duplicate() for _ in range(5))
+        x.destroy()
+        self.ksp = PETSc.KSP().create(problem.comm)
+        self.ksp.setOptionsPrefix(prefix)
+        opts = PETSc.Options()
+        defaults = _linear_solver_options(s.linear_solver)
+        added = [k for k in defaults if not opts.hasName(prefix + k)]
+        for k in added:
+            opts[prefix + k] = defaults[k]
+        self.ksp.setFromOptions()
+        for k in added:
+            opts.delValue(prefix + k)
+        self.test = NewtonTest(-1.0)
+        self.residuals: list[tuple[float, float]] = []
+
+    def solve(self, lam: float, dtau: float) -> tuple[float, int]:
+        """Newton from the current state and the load factor guess ``lam``.
+
+        Returns:
+            The load factor at which the step dissipates ``dtau``, and the iterations.
+
+        Raises:
+            StepFailure: Newton did not converge (the message gives its residuals).
+        """
+        p, solver = self.problem, self.solver
+        s = p.scene.solver
+        self.test.set_scale(s, solver.internal_force_norm())
+        x = solver.state_vector()
+        h = 1e-6 / p.scene.loading.steps
+        step_norm = np.inf
+        self.residuals = []
+        self.test.residuals = []
+        try:
+            for it in range(self.max_it + 1):
+                p.set_load(lam)
+                solver.evaluate(x, self.F)
+                fnorm = self.F.norm()
+                gap = p.step_dissipation() - dtau
+                self.residuals.append((fnorm, gap))
+                if not math.isfinite(fnorm) or not math.isfinite(gap):
+                    break
+                self.test.residuals.append(fnorm)
+                equilibrium = fnorm <= self.test.atol or self.test.settled(
+                    it, fnorm, step_norm, x.norm())
+                if equilibrium and abs(gap) <= DISSIPATION_TOLERANCE * dtau:
+                    return lam, it
+                if it == self.max_it:
+                    break
+                J = solver.jacobian()
+                solver.dissipation_gradient(self.c)
+                p.set_load(lam + h)
+                solver.evaluate(x, self.F_lam)
+                self.F_lam.axpy(-1.0, self.F)
+                self.F_lam.scale(1.0 / h)
+                self.ksp.setOperators(J)
+                self.ksp.solve(self.F, self.a)
+                self.ksp.solve(self.F_lam, self.b)
+                slope = self.c.dot(self.b)
+                if slope == 0:
+                    raise NothingToDissipate("no point can damage further along this step "
+                                             "(the dissipation does not respond to the load)")
+                if not math.isfinite(slope):
+                    break
+                dlam = (gap - self.c.dot(self.a)) / slope
+                x.axpy(-1.0, self.a)
+                x.axpy(-dlam, self.b)
+                step_norm = math.hypot(self.a.norm(), dlam * self.b.norm())
+                lam += dlam
+        finally:
+            p.set_load(lam)
+            x.destroy()
+        fnorm, gap = self.residuals[-1]
+        raise StepFailure(f"dissipation-controlled Newton failed after {len(self.residuals) - 1} "
+                          f"iterations: residual {fnorm:.2e} N (tolerance {self.test.atol:.2e} "
+                          f"N), dissipation off by {abs(gap):.2e} of {dtau:.2e} J/m")
+
+    def destroy(self) -> None:
+        for obj in (self.ksp, self.F, self.F_lam, self.a, self.b, self.c):
+            obj.destroy()
 
 
 class ControlledSolver:
@@ -374,6 +788,7 @@ class DamageFixedPoint:
         _set_from_options(self.snes, prefix, {"snes_type": kind, "snes_anderson_m": 5,
                                               "snes_linesearch_type": "basic"})
         self.change = np.inf
+        self.changes: list[float] = []
         self.evaluations = 0
         self.snes_iterations = 0
 
@@ -391,12 +806,22 @@ class DamageFixedPoint:
         f.array = x.array_r - p.trial.D[: self.owned]
         local = float(np.max(np.abs(f.array_r), initial=0.0))
         self.change = p.comm.allreduce(local, op=MPI.MAX)
+        self.changes.append(self.change)
+
+    def stalled(self) -> bool:
+        """The loop has stopped contracting: over the last :data:`STALL_WINDOW` sweeps the
+        damage change never fell below half the best change before them."""
+        c = self.changes
+        w = STALL_WINDOW
+        return len(c) >= 2 * w and min(c[-w:]) > 0.5 * min(c[:-w])
 
     def _converged(self, snes, it, norms) -> int:
         if self.change < self.problem.scene.solver.damage_tolerance:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
         if self.evaluations >= self.problem.scene.solver.max_staggered_iterations:
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+        if self.stalled():
+            return PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN
         return PETSc.SNES.ConvergedReason.ITERATING
 
     def solve(self) -> tuple[int, int]:
@@ -411,14 +836,25 @@ class DamageFixedPoint:
         p = self.problem
         self.evaluations = self.snes_iterations = 0
         self.change = np.inf
+        self.changes = []
         self.x.array = p.D.x.array[: self.owned]
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
-        if reason <= 0:
-            raise StepFailure(f"staggered loop did not converge in {self.evaluations} "
-                              f"iterations (last damage change {self.change:.3e}, "
-                              f"SNES reason {reason})")
-        return self.evaluations, self.snes_iterations
+        if reason > 0:
+            return self.evaluations, self.snes_iterations
+        best = min(self.changes, default=np.inf)
+        tol = p.scene.solver.damage_tolerance
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN:
+            how = (f"stopped contracting: the damage change was {self.change:.2e} after "
+                   f"{self.evaluations} sweeps and never fell below {best:.2e} in the last "
+                   f"{STALL_WINDOW} (tolerance {tol:.0e}); the staggered scheme cannot settle "
+                   "this step (solver.scheme = \"newton\" solves u and damage together)")
+        elif reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT:
+            how = (f"did not reach the damage tolerance {tol:.0e} in {self.evaluations} sweeps "
+                   f"(last change {self.change:.2e}, best {best:.2e})")
+        else:
+            how = f"failed after {self.evaluations} sweeps: {_REASONS.get(reason, reason)}"
+        raise StepFailure(f"staggered damage loop {how}")
 
     def destroy(self) -> None:
         self.snes.destroy()
@@ -426,8 +862,9 @@ class DamageFixedPoint:
         self.f.destroy()
 
 
-def staggered_step(problem: DamageProblem, solver: DisplacementSolver | ControlledSolver,
-                   fixed_point: DamageFixedPoint) -> tuple[int, int]:
+def staggered_step(problem: DamageProblem,
+                   solver: DisplacementSolver | ControlledSolver | MonolithicSolver,
+                   fixed_point: DamageFixedPoint | None) -> tuple[int, int]:
     """Alternate displacement solves and damage updates until both have converged.
 
     Returns:
@@ -497,9 +934,25 @@ def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
     problem.sync_coefficients()
 
 
+def _budget_spent(s, steps: int, start: float) -> str:
+    """Why the run must stop now ("" to go on): the step budget or the wall-time limit."""
+    if steps >= s.max_steps:
+        return f"the step budget (solver.max_steps = {s.max_steps}) is spent"
+    elapsed = time.perf_counter() - start
+    if s.max_wall_time > 0 and elapsed > s.max_wall_time:
+        return f"the wall-time limit (solver.max_wall_time = {s.max_wall_time:g} s) is reached"
+    return ""
+
+
 def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
                    log: Callable[[str], None] = print) -> RunResult:
     """Drive the load factor from 0 to 1 with adaptive steps.
+
+    With a Newton scheme and ``solver.path = "auto"``, a load step that fails once damage
+    has begun hands over to dissipation control (:class:`DissipationControl`): each step
+    then dissipates a prescribed energy and the load factor follows, falling where the
+    path snaps back, until it reaches 1 again; load control takes over again for a step
+    whenever the load factor has risen twice in a row.
 
     Args:
         problem: The problem to solve.
@@ -512,8 +965,9 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     if problem.scene.control is not None:
         return run_controlled_steps(problem, on_step, log)
     s = problem.scene.solver
-    solver = DisplacementSolver(problem)
-    fixed_point = DamageFixedPoint(problem, solver)
+    solver = MonolithicSolver(problem) if problem.monolithic else DisplacementSolver(problem)
+    fixed_point = None if problem.newton else DamageFixedPoint(problem, solver)
+    arc = DissipationControl(problem, solver) if problem.newton and s.path == "auto" else None
     u_vec = compat.petsc_vec(problem.u)
     u_prev = u_vec.copy()        # converged displacement of the last step
     increment = u_vec.copy()     # its increment, the predictor of the next step
@@ -522,35 +976,89 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     dlam, lam, lam_increment = nominal, 0.0, 0.0
     stages = problem.load_stages()
     cuts_in_a_row, total_cuts, step = 0, 0, 0
+    dissipated, dtau, dtau_increment, rising = 0.0, 0.0, 0.0, 0  # dissipation control
+    stored = 0.0  # elastic energy of the last converged step
+    followed = False  # the last step was dissipation-controlled
     result = RunResult(converged=True, reason="reached load factor 1")
     start = time.perf_counter()
     try:
         while lam < 1.0 - 1e-12:
-            target = min([1.0, lam + dlam] + [x for x in stages if x > lam + 1e-12])
+            spent = _budget_spent(s, step, start)
+            if spent:
+                result.converged = False
+                result.reason = f"stopped at load factor {lam:.6g}: {spent}"
+                break
+            controlled = dtau > 0  # dissipation control
+            u_prev.copy(u_vec)
+            if controlled:
+                # Extrapolate a dissipation-controlled step only; the first one starts from
+                # the converged state and lets the constraint find the load factor.
+                ratio = min(dtau / dtau_increment, 2.0) if followed else 0.0
+                target = lam + ratio * lam_increment
+            else:
+                target = min([1.0, lam + dlam] + [x for x in stages if x > lam + 1e-12])
+                ratio = (target - lam) / lam_increment if lam_increment else 0.0
             problem.set_load(target)
             # Predictor: the previous increment, scaled to this step's size, unless a new
             # stage of the load program starts here.
-            u_prev.copy(u_vec)
             new_stage = any(abs(lam - x) <= 1e-12 for x in stages)
-            if lam_increment > 0 and not new_stage:
-                u_vec.axpy((target - lam) / lam_increment, increment)
+            if ratio > 0 and not new_stage:
+                u_vec.axpy(ratio, increment)
             compat.scatter_forward(problem.u)
             if problem.contact is not None:  # friction: an obstacle starting to move
                 problem.contact.friction.predict(lam, target)
             try:
-                iterations, snes_its = staggered_step(problem, solver, fixed_point)
+                if controlled:
+                    target, snes_its = arc.solve(target, dtau)
+                    iterations = 1
+                    if target > 1.0:  # past the end: finish the last stretch under load control
+                        raise StepFailure("the dissipation-controlled step overshot load factor 1")
+                else:
+                    iterations, snes_its = staggered_step(problem, solver, fixed_point)
             except StepFailure as failure:
                 _restore(problem, u_prev)
+                problem.set_load(lam)
+                if controlled and "overshot" in str(failure):
+                    dtau, dlam = 0.0, 1.0 - lam
+                    log("  dissipation control overshot the end: load control for the last step")
+                    continue
+                if isinstance(failure, NothingToDissipate):
+                    dtau, dlam = 0.0, nominal
+                    log(f"  {failure}: load control from here")
+                    continue
+                if not controlled and arc is not None and problem.largest(problem.committed.D) > 1e-9:
+                    # The peak, or a snap-back: let the dissipation drive the step instead.
+                    dtau = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
+                    log(f"  {failure}; dissipation control from here, {dtau:.4g} J/m a step")
+                    continue
                 cuts_in_a_row += 1
                 total_cuts += 1
-                how = _give_up(dlam / nominal, cuts_in_a_row, total_cuts, s.max_step_cuts)
+                size = dtau / max(dtau_increment, dtau) if controlled else dlam / nominal
+                how = _give_up(size, cuts_in_a_row, total_cuts, s.max_step_cuts)
                 if how:
                     result.converged = False
-                    result.reason = (f"load step to factor {target:.6g} failed {how}: {failure}"
-                                     f"{_snap_back_hint(result.history)}")
+                    result.reason = (f"{'dissipation-controlled' if controlled else 'load'} "
+                                     f"step from load factor {lam:.6g} failed {how}: {failure}"
+                                     f"{'' if controlled else _snap_back_hint(result.history)}")
                     break
-                dlam /= 2
-                log(f"  cut: {failure}; retrying with load increment {dlam:.4g}")
+                if controlled:
+                    dtau /= 2
+                    log(f"  cut: {failure}; retrying with dissipation {dtau:.4g} J/m")
+                else:
+                    dlam /= 2
+                    log(f"  cut: {failure}; retrying with load increment {dlam:.4g}")
+                continue
+            step_dissipation = problem.step_dissipation() if problem.newton else 0.0
+            if (not controlled and arc is not None and stored > 0
+                    and step_dissipation > JUMP_FRACTION * stored):
+                # The step released more than a tenth of the stored energy through damage:
+                # a jump across a snap-back to a far branch, not a step along the path.
+                _restore(problem, u_prev)
+                problem.set_load(lam)
+                dtau = 0.5 * JUMP_FRACTION * stored
+                log(f"  the step to load factor {target:.6g} dissipated {step_dissipation:.4g} "
+                    f"J/m of the {stored:.4g} stored: dissipation control from here, "
+                    f"{dtau:.4g} J/m a step")
                 continue
             problem.commit_history()
             step += 1
@@ -560,17 +1068,32 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             lam_increment = target - lam
             lam = target
             cuts_in_a_row = 0
-            if iterations <= s.growth_iterations:
+            followed = controlled
+            dissipated += step_dissipation
+            dtau_increment = step_dissipation
+            if controlled:
+                # Loading again, with little damage: the load factor takes over again.
+                rising = rising + 1 if lam_increment >= 0.5 * nominal else 0
+                if snes_its <= s.growth_iterations:
+                    dtau *= 2
+                if rising >= 2:
+                    dtau, dlam = 0.0, nominal
+            elif iterations <= s.growth_iterations:
                 dlam = min(nominal, 2 * dlam)
+            if arc is not None:
+                stored = problem.stored_energy()
             record = _record(problem, step, lam, iterations, snes_its, start)
             result.history.append(record)
             log(f"step {step:4d}  load {lam:8.5f}  stag {iterations:3d}  snes {snes_its:3d}  "
                 f"D_max {record.D_max:.4f}  F {record.force:.5e} N  "
-                f"t {record.wall_time_s:7.2f} s")
+                f"t {record.wall_time_s:7.2f} s{'  (dissipation control)' if controlled else ''}")
             on_step(record)
     finally:
         result.cuts = total_cuts
-        fixed_point.destroy()
+        if fixed_point is not None:
+            fixed_point.destroy()
+        if arc is not None:
+            arc.destroy()
         solver.destroy()
         u_prev.destroy()
         increment.destroy()

@@ -307,7 +307,8 @@ def test_displacement_control_stops_at_the_snap_back_instead_of_stalling(shared_
     the increment the run went round for hours (9000+ steps at the same load factor). It
     must stop there, saying why, after a bounded number of steps."""
     summary = run_scene(notched_bar(['solver.scheme="newton"', "solver.damage_tolerance=1e-5",
-                                     "loading.steps=48"]), shared_tmp / "newton", quiet=True)
+                                     "loading.steps=48", 'solver.path="load"']),
+                        shared_tmp / "newton", quiet=True)
     assert not summary["converged"]
     assert summary["steps"] < 100
     assert "snap-back" in summary["reason"]

@@ -149,7 +149,7 @@ def test_forced_failure_staggered(shared_tmp):
         == scene.materials["block"].E * strains
     expected_rows = int(np.argmin(elastic))
     assert expected_rows >= 3
-    _check_failed_run(out, "staggered loop did not converge", expected_rows)
+    _check_failed_run(out, "did not reach the damage tolerance", expected_rows)
 
 
 def test_forced_failure_newton(shared_tmp):
@@ -170,7 +170,7 @@ def test_forced_failure_newton(shared_tmp):
     code = cli.main(common + ["--out", str(shared_tmp / "fail"), "--set", "solver.snes_max_it=1",
                               "--set", "solver.max_step_cuts=0"])
     assert code == cli.EXIT_NOT_CONVERGED
-    _check_failed_run(shared_tmp / "fail", "SNES diverged", expected_rows)
+    _check_failed_run(shared_tmp / "fail", "displacement Newton failed", expected_rows)
 
 
 def _run_serial_and_parallel(tmp_path, args: list[str]):

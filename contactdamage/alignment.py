@@ -415,11 +415,11 @@ def _cell_geometry(x: np.ndarray, cells: np.ndarray,
 
 
 def read_cell_field(folder: str | Path, name: str = "D", time: float | None = None) -> CellField:
-    """A DG0 field of a results folder's ``fields.xdmf`` at one written step.
+    """A cell field of a results folder's ``fields.xdmf`` at one written step.
 
     ``output.py`` writes the cell means of D and the stresses as cell-centred XDMF
     attributes, in the order of the cells of the written topology (the whole mesh, also
-    from a parallel run). Reads with h5py; needs no DOLFINx.
+    from a parallel run; :mod:`contactdamage.xdmf`). Reads with h5py; needs no DOLFINx.
 
     Args:
         folder: The results folder.
@@ -427,33 +427,29 @@ def read_cell_field(folder: str | Path, name: str = "D", time: float | None = No
         time: Load factor of the step; None: the last one written.
 
     Raises:
-        KeyError: No such cell field, or no step at that time.
+        KeyError: No such cell field, or no step at that load factor.
     """
     import h5py
 
     folder = Path(folder)
     root = ET.parse(folder / "fields.xdmf").getroot()
-    domain = root.find("Domain")
-    steps = []
-    for collection in domain.findall("Grid"):
-        if collection.get("Name") != name or collection.get("GridType") != "Collection":
-            continue
-        for grid in collection.findall("Grid"):
-            attribute = grid.find("Attribute")
-            if attribute is None or attribute.get("Center") != "Cell":
-                continue
-            steps.append((float(grid.find("Time").get("Value")),
-                          attribute.find("DataItem").text.strip()))
+    steps = []  # (load factor, the step's grid, the field's data item)
+    for grid in root.iterfind("Domain/Grid[@CollectionType='Temporal']/Grid"):
+        for attribute in grid.iterfind("Attribute"):
+            if attribute.get("Name") == name and attribute.get("Center") == "Cell":
+                load = grid.find("Information[@Name='load_factor']")
+                t = float(load.get("Value") if load is not None
+                          else grid.find("Time").get("Value"))
+                steps.append((t, grid, attribute.find("DataItem").text.strip()))
     if not steps:
         raise KeyError(f"no cell field {name!r} in {folder / 'fields.xdmf'}")
     if time is None:
-        t, item = steps[-1]
+        t, mesh, item = steps[-1]
     else:
-        t, item = min(steps, key=lambda s: abs(s[0] - time))
+        t, mesh, item = min(steps, key=lambda s: abs(s[0] - time))
         if abs(t - time) > 1e-9 * max(1.0, abs(time)):
             raise KeyError(f"no step of {name!r} at load factor {time} "
                            f"(written: {[s[0] for s in steps]})")
-    mesh = domain.find("Grid")
     topology_item = mesh.find("Topology/DataItem").text.strip()
     geometry_item = mesh.find("Geometry/DataItem").text.strip()
 

@@ -83,9 +83,28 @@ def scatter_forward(function: fem.Function) -> None:
     function.x.scatter_forward()
 
 
-def xdmf_file(comm, path: str, mode: str = "w"):
-    """Open an XDMF file (same call in both versions)."""
-    return dolfinx.io.XDMFFile(comm, path, mode)
+def dofmap_array(space: fem.FunctionSpace) -> np.ndarray:
+    """Dof (block) indices of each cell, (num_cells_with_ghosts, dofs_per_cell)."""
+    dofmap = space.dofmap
+    if LEGACY:
+        return dofmap.list.array.reshape(-1, len(dofmap.cell_dofs(0)))
+    return dofmap.list  # pragma: no cover - a 2-D array from 0.7 on
+
+
+def input_node_indices(mesh) -> np.ndarray:
+    """Index of each geometry node (owned and ghost) in the mesh as it was input."""
+    return np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)
+
+
+def original_cell_indices(mesh) -> np.ndarray:
+    """Index of each cell (owned and ghost) in the mesh as it was input."""
+    if LEGACY:
+        return np.asarray(mesh.topology.original_cell_index, dtype=np.int64)
+    # 0.9 keeps the attribute; 0.10 makes it a list with one array per cell type.
+    original = mesh.topology.original_cell_index  # pragma: no cover
+    if isinstance(original, list):  # pragma: no cover
+        original = original[0]
+    return np.asarray(original, dtype=np.int64)  # pragma: no cover
 
 
 def geometry_dofmap(mesh) -> np.ndarray:

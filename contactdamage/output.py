@@ -1,8 +1,9 @@
 """Results of a run: XDMF time series, ``history.csv``, ``summary.json``, plots.
 
-Quadrature data (damage, stresses) is written as DG0 fields: the quadrature-weighted mean
+Quadrature data (damage, stresses) is written as cell data: the quadrature-weighted mean
 over each cell, which is the exact cell average on affine cells. Files are written by
-rank 0 (XDMF collectively, as DOLFINx requires); every maximum is reduced over all ranks.
+rank 0 (the fields gathered to it, :mod:`contactdamage.xdmf`); every maximum is reduced
+over all ranks.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from mpi4py import MPI
 import dolfinx
 from dolfinx import fem
 
-from contactdamage import compat, mazars
+from contactdamage import compat, mazars, xdmf
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import resolved_table, to_toml
 from contactdamage.solver import RunResult, StepRecord
@@ -80,18 +81,23 @@ class ResultsWriter:
             self._history_file.flush()
         self.comm.barrier()
         msh = problem.mesh
-        self.W = compat.scalar_space(msh, "DG", 0)
-        self._cell_dofs = self.W.dofmap.list.array
+        self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
         self._weights = problem.qweights / problem.qweights.sum()
-        self.xdmf = None
+        self.series = None        # the time series file (rank 0), None without fields
+        self.steps_written = 0    # steps in fields.xdmf, the initial state included
+        self._pending = None      # (step, information, fields) of the last unwritten step
         if scene.output.fields:
-            self.xdmf = compat.xdmf_file(self.comm, str(self.out_dir / "fields.xdmf"), "w")
-            self.xdmf.write_mesh(msh)
+            self._order = xdmf.GlobalOrder(msh)
+            if self.rank0:
+                self.series = xdmf.TimeSeriesFile(self.out_dir / "fields.xdmf",
+                                                  self._order.points, self._order.cells,
+                                                  self._order.cell_type)
             self._u_out = None
-            if scene.model.degree > 1:  # XDMF stores fields of the mesh's own degree
+            if scene.model.degree > 1:  # the nodes carry degree-1 data only
                 self._u_out = fem.Function(compat.vector_space(msh, 1), name="displacement")
-            self._dg0 = {}
-        self.steps_written = 0
+            initial = {"load_factor": 0.0, **({"control": 0.0} if scene.control else {})}
+            self._pending = (0, initial, self._frame())
+            self._write_pending()
 
     def _contacts(self) -> list[tuple[str, object]]:
         """``(prefix, contact)`` of the rigid-obstacle pairs and of the two-body pairs."""
@@ -138,24 +144,47 @@ class ResultsWriter:
                                    + [record.control] * len(self._control_columns())
                                    + contact_values)
             self._history_file.flush()
-        if self.xdmf is None or record.step % self.problem.scene.output.every:
+        if not self.problem.scene.output.fields:
             return
-        t = record.load_factor
-        if self._u_out is None:
-            self.xdmf.write_function(self.problem.u, t)
-        else:
-            self._u_out.interpolate(self.problem.u)
-            self.xdmf.write_function(self._u_out, t)
+        # Every step's fields are gathered, also between the ``output.every``-th ones: the
+        # last converged state is then on hand for finish(), whatever the run's end.
+        information = {"load_factor": record.load_factor}
+        if self.problem.scene.control is not None:
+            information["control"] = record.control
+        self._pending = (record.step, information, self._frame())
+        if record.step % self.problem.scene.output.every == 0:
+            self._write_pending()
+
+    def _frame(self) -> list[tuple[str, str, np.ndarray]] | None:
+        """``(name, center, values)`` of every field of the current state, in file order on
+        rank 0 (None elsewhere). Collective."""
+        order = self._order
+        u = self.problem.u
+        if self._u_out is not None:
+            self._u_out.interpolate(u)
+            u = self._u_out
+        displacement = order.at_nodes(u)
+        # Three components: ParaView's vector filters (Warp By Vector) want 3-D vectors.
+        displacement = np.pad(displacement, ((0, 0), (0, 3 - displacement.shape[1])))
+        fields = [("displacement", "Node", order.gather_nodes(displacement))]
         for name, values in point_fields(self.problem).items():
-            f = self._dg0.get(name)
-            if f is None:
-                f = self._dg0[name] = fem.Function(self.W, name=name)
-            f.x.array[self._cell_dofs] = self.cell_average(values)
-            self.xdmf.write_function(f, t)
+            means = self.cell_average(values)[:self._num_cells]
+            fields.append((name, "Cell", order.gather_cells(means)))
         for _, c in self._contacts():
-            fields = c.output_fields() + (c.friction.output_fields() if c.friction.active else [])
-            for f in fields:
-                self.xdmf.write_function(f, t)
+            functions = c.output_fields() + (c.friction.output_fields()
+                                             if c.friction.active else [])
+            for f in functions:
+                fields.append((f.name, "Node", order.gather_nodes(order.at_nodes(f)[:, 0])))
+        return fields if self.rank0 else None
+
+    def _write_pending(self) -> None:
+        """Write the last gathered step to ``fields.xdmf`` (rank 0) unless it is there."""
+        if self._pending is None:
+            return
+        step, information, fields = self._pending
+        self._pending = None
+        if self.rank0:
+            self.series.write_step(step, fields, information)
         self.steps_written += 1
 
     def summary(self, result: RunResult, wall_time: float) -> dict:
@@ -211,9 +240,7 @@ class ResultsWriter:
         profile = self.profile()
         contact_nodes = self.contact_nodes()
         plot_data = self._gather_damage_map() if self.problem.scene.output.plots else None
-        if self.xdmf is not None:
-            self.xdmf.close()
-            self.xdmf = None
+        self._write_pending()  # the final state, whatever ``output.every`` says
         if self.rank0:
             self._history_file.close()
             (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -124,10 +124,14 @@ def _check_failed_run(out, reason: str, expected_rows: int) -> None:
     assert reason in summary["reason"]
     rows = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
     assert len(rows) == summary["steps"] == expected_rows
-    # The XDMF time series holds exactly the converged steps and is valid XML.
+    # The XDMF time series holds exactly the converged steps (and the initial state, time 0)
+    # and is valid XML.
     root = ET.parse(out / "fields.xdmf").getroot()
     assert root.findall(".//Grid[@GridType='Collection']"), "no time series"
-    assert len({t.get("Value") for t in root.iter("Time")}) == expected_rows
+    assert len({t.get("Value") for t in root.iter("Time")}) == expected_rows + 1
+    loads = [float(i.get("Value")) for i in root.iter("Information")
+             if i.get("Name") == "load_factor"]
+    np.testing.assert_allclose(loads[1:], rows["load_factor"], rtol=1e-15)
 
 
 def test_forced_failure_staggered(shared_tmp):
@@ -234,34 +238,39 @@ def test_parallel_run_gives_serial_history(tmp_path):
 
 @pytest.mark.serial
 def test_xdmf_time_series_is_complete(shared_tmp):
-    """fields.xdmf holds one temporal collection per field (as ParaView reads it), each with
-    one grid per converged step whose HDF5 dataset exists with the announced size."""
+    """fields.xdmf holds one temporal collection (as ParaView and meshio read it) with one grid
+    per converged step and the initial state; each grid carries every field, whose HDF5
+    dataset exists with the announced size."""
     import h5py
 
     scene = load_scene("block_tension", ["geometry.mesh_size=0.5", "loading.steps=3",
                                          "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "x", quiet=True)
     root = ET.parse(shared_tmp / "x" / "fields.xdmf").getroot()
-    collections = {g.get("Name"): g for g in root.iter("Grid")
-                   if g.get("CollectionType") == "Temporal"}
+    collections = [g for g in root.iter("Grid") if g.get("CollectionType") == "Temporal"]
+    assert len(collections) == 1
+    grids = collections[0].findall("Grid")
+    assert [float(g.find("Time").get("Value")) for g in grids] == [0, 1, 2, 3]
+    loads = [float(g.find("Information[@Name='load_factor']").get("Value")) for g in grids]
+    assert loads == pytest.approx([0, 1 / 3, 2 / 3, 1.0])
     expected = {"displacement", "D", "D_t", "D_c", "equivalent_strain", "sigma_xx", "sigma_yy",
                 "sigma_xy", "sigma_zz", "sigma_1", "sigma_2", "sigma_3", "von_mises"}
-    assert set(collections) == expected
     with h5py.File(shared_tmp / "x" / "fields.h5", "r") as h5:
-        for name, collection in collections.items():
-            grids = collection.findall("Grid")
-            times = [float(g.find("Time").get("Value")) for g in grids]
-            assert times == pytest.approx([1 / 3, 2 / 3, 1.0]), name
-            for grid in grids:
-                item = grid.find("Attribute/DataItem")
+        for grid in grids:
+            attributes = {a.get("Name"): a for a in grid.findall("Attribute")}
+            assert set(attributes) == expected
+            for name, attribute in attributes.items():
+                item = attribute.find("DataItem")
                 rows = int(item.get("Dimensions").split()[0])
                 dataset = h5[item.text.split(":", 1)[1]]
-                assert dataset.shape[0] == rows
+                assert dataset.shape[0] == rows and dataset.dtype == np.float64
                 if name == "displacement":
                     assert rows == summary["num_dofs"] // 2
+                    assert attribute.get("Center") == "Node"
                 else:
                     assert rows == summary["num_cells"]
+                    assert attribute.get("Center") == "Cell"
         # Uniform tension beyond the peak: every cell carries the same, non-zero damage.
-        last = collections["D"].findall("Grid")[-1].find("Attribute/DataItem").text
+        last = grids[-1].find("Attribute[@Name='D']/DataItem").text
         d = h5[last.split(":", 1)[1]][:]
         assert d.min() > 0.5 and np.ptp(d) < 1e-10

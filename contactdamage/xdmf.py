@@ -1,0 +1,237 @@
+"""The ``fields.xdmf`` + ``fields.h5`` time series: XDMF 3 that ParaView and meshio read whole.
+
+Why not ``dolfinx.io.XDMFFile``: DOLFINx 0.5.2 writes one temporal collection per function
+and rewrites the whole XML at every call; ParaView's default reader then shows the fields as
+separate blocks (D as a grey shape), meshio's ``TimeSeriesReader`` finds only the last
+collection, and a kill during a rewrite can leave no readable XML at all.
+
+Layout written here (see docs/scenes.md, "What a run writes")::
+
+    fields.h5   /Mesh/geometry      (nodes, gdim) float64, written once
+                /Mesh/topology      (cells, nodes per cell) int64, written once
+                /Step/<n>/<field>   float64: (nodes, 3) vectors, (nodes,) or (cells,) scalars
+    fields.xdmf one <Grid CollectionType="Temporal">, in it one uniform <Grid> per written
+                step, <Time Value="n"> (the step number, 0 the initial state), every field
+                an <Attribute>, the step's load factor (and control) as <Information>.
+
+Nodes are in the order of the input mesh's nodes and cells in the order of its cells (both
+as gmsh gave them to DOLFINx), so a serial and a parallel run write the same file.
+
+Kill-safety: a step's datasets are appended to the ``.h5`` and the file closed (which
+flushes it) before the XML is replaced atomically (``fields.xdmf.tmp`` then
+``os.replace``), so the XML only ever names complete datasets. The ``.h5`` is open only
+while a step is written: ParaView can open the results during the run. Old steps' data is
+never rewritten; the XML, a few hundred bytes per field and step, is.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from contactdamage import compat
+
+# XDMF topology type and the permutation from DOLFINx's node order of a cell to XDMF's
+# (DOLFINx numbers quadrilaterals and hexahedra in tensor-product order, XDMF around).
+_CELL_TYPES = {
+    "triangle": ("Triangle", None),
+    "quadrilateral": ("Quadrilateral", [0, 1, 3, 2]),
+    "tetrahedron": ("Tetrahedron", None),
+    "hexahedron": ("Hexahedron", [0, 1, 3, 2, 4, 5, 7, 6]),
+}
+
+
+class GlobalOrder:
+    """Where this rank's owned nodes and cells go in the written (input-ordered) mesh.
+
+    Collective: every rank builds it and calls its gathers; rank 0 gets the data.
+
+    Args:
+        mesh: The DOLFINx mesh (degree-1 geometry).
+
+    Attributes:
+        points: Rank 0: node coordinates (nodes, gdim) in file order; others None.
+        cells: Rank 0: node indices of each cell (cells, nodes per cell), XDMF order.
+        cell_type: The XDMF topology type.
+    """
+
+    def __init__(self, mesh):
+        self.mesh = mesh
+        self.comm = mesh.comm
+        tdim, gdim = mesh.topology.dim, mesh.geometry.dim
+        self.num_nodes = mesh.geometry.index_map().size_local
+        self.num_cells = mesh.topology.index_map(tdim).size_local
+        self.cell_type, permutation = _CELL_TYPES[mesh.topology.cell_name()]
+        node_input = compat.input_node_indices(mesh)
+        self._geometry_dofmap = compat.geometry_dofmap(mesh)
+        connectivity = node_input[self._geometry_dofmap[:self.num_cells]]
+        if permutation is not None:
+            connectivity = connectivity[:, permutation]
+        local = (node_input[:self.num_nodes], mesh.geometry.x[:self.num_nodes, :gdim],
+                 compat.original_cell_indices(mesh)[:self.num_cells], connectivity)
+        gathered = self.comm.gather(local, root=0)
+        self.points = self.cells = None
+        self._node_dest = self._cell_dest = None
+        if self.comm.rank == 0:
+            nodes, x, cells, connectivity = (np.concatenate(part)
+                                            for part in zip(*gathered, strict=True))
+            # Rank of each input index among all of them: contiguous file indices even if
+            # the input numbered nodes with gaps (nodes of no cell are dropped on input).
+            node_order = np.argsort(nodes, kind="stable")
+            sorted_nodes = nodes[node_order]
+            if np.any(np.diff(sorted_nodes) == 0):
+                raise RuntimeError("a geometry node is owned by two ranks")
+            self._node_dest = np.empty(len(nodes), dtype=np.int64)
+            self._node_dest[node_order] = np.arange(len(nodes))
+            self.points = np.empty_like(x)
+            self.points[self._node_dest] = x
+            cell_order = np.argsort(cells, kind="stable")
+            self._cell_dest = np.empty(len(cells), dtype=np.int64)
+            self._cell_dest[cell_order] = np.arange(len(cells))
+            self.cells = np.empty_like(connectivity)
+            self.cells[self._cell_dest] = np.searchsorted(sorted_nodes, connectivity)
+        self._node_dofs = {}
+
+    def _gather(self, owned: np.ndarray, dest: np.ndarray | None) -> np.ndarray | None:
+        parts = self.comm.gather(np.ascontiguousarray(owned, dtype=np.float64), root=0)
+        if self.comm.rank != 0:
+            return None
+        values = np.concatenate(parts)
+        out = np.empty_like(values)
+        out[dest] = values
+        return out
+
+    def gather_nodes(self, owned: np.ndarray) -> np.ndarray | None:
+        """Values at the owned nodes, (num_nodes, ...) -> the whole mesh's on rank 0."""
+        return self._gather(owned, self._node_dest)
+
+    def gather_cells(self, owned: np.ndarray) -> np.ndarray | None:
+        """Values of the owned cells, (num_cells, ...) -> the whole mesh's on rank 0."""
+        return self._gather(owned, self._cell_dest)
+
+    def at_nodes(self, function) -> np.ndarray:
+        """A degree-1 Lagrange function's values at the owned nodes, (num_nodes, block size).
+
+        Collective (it updates the ghosts first: an owned node can carry a ghost dof).
+
+        Raises:
+            ValueError: The function is not degree-1 Lagrange on this mesh's nodes.
+        """
+        space = function.function_space
+        key = id(space)
+        if key not in self._node_dofs:
+            dofs = compat.dofmap_array(space)
+            if dofs.shape != self._geometry_dofmap.shape:
+                raise ValueError(f"{function.name}: not a degree-1 field on the mesh nodes")
+            # A P1 element and the P1 coordinate element number a cell's nodes alike.
+            node_dofs = np.empty(len(self.mesh.geometry.x), dtype=np.int64)
+            node_dofs[self._geometry_dofmap.ravel()] = dofs.ravel()
+            # Keep the space alive so that its id is not reused by another space.
+            self._node_dofs[key] = (space, node_dofs[:self.num_nodes])
+        node_dofs = self._node_dofs[key][1]
+        compat.scatter_forward(function)
+        block = space.dofmap.index_map_bs
+        return function.x.array.reshape(-1, block)[node_dofs]
+
+
+class TimeSeriesFile:
+    """The XDMF 3 + HDF5 files of one time series; used on rank 0 only.
+
+    Args:
+        path: The ``.xdmf`` file; the heavy data goes to the ``.h5`` of the same stem.
+        points: Node coordinates (nodes, gdim).
+        cells: Node indices of each cell (cells, nodes per cell), XDMF node order.
+        cell_type: XDMF topology type (``Triangle``, ``Quadrilateral``, ...).
+    """
+
+    def __init__(self, path: str | Path, points: np.ndarray, cells: np.ndarray,
+                 cell_type: str):
+        import h5py
+
+        self.path = Path(path)
+        self.h5_path = self.path.with_suffix(".h5")
+        self._h5py = h5py
+        self.num_nodes, self.num_cells = len(points), len(cells)
+        with h5py.File(self.h5_path, "w") as h5:
+            h5.create_dataset("Mesh/geometry", data=np.asarray(points, dtype=np.float64))
+            h5.create_dataset("Mesh/topology", data=np.asarray(cells, dtype=np.int64))
+            h5.create_group("Step")
+        h5 = self.h5_path.name  # paths in the XML are relative to it
+        geometry = "XY" if points.shape[1] == 2 else "XYZ"
+        # Every step's grid names the same two datasets: the mesh is stored once.
+        self._mesh_xml = (
+            f'      <Topology TopologyType="{cell_type}" NumberOfElements="{len(cells)}" '
+            f'NodesPerElement="{cells.shape[1]}">\n'
+            f'        <DataItem Dimensions="{len(cells)} {cells.shape[1]}" NumberType="Int" '
+            f'Precision="8" Format="HDF">{h5}:/Mesh/topology</DataItem>\n'
+            f'      </Topology>\n'
+            f'      <Geometry GeometryType="{geometry}">\n'
+            f'        <DataItem Dimensions="{len(points)} {points.shape[1]}" NumberType="Float" '
+            f'Precision="8" Format="HDF">{h5}:/Mesh/geometry</DataItem>\n'
+            f'      </Geometry>\n')
+        self._grids: list[str] = []
+        self.steps: list[int] = []
+        self._write_xml()
+
+    def write_step(self, step: int, fields: list[tuple[str, str, np.ndarray]],
+                   information: dict[str, float]) -> None:
+        """Append one step: its datasets to the ``.h5``, its grid to the XML.
+
+        Args:
+            step: The step number (the XDMF time; 0 the initial state), increasing.
+            fields: ``(name, center, values)`` in the order to list them; center
+                ``"Node"`` (values (nodes,) or (nodes, 3)) or ``"Cell"`` (values (cells,)).
+            information: Extra numbers of the step (load factor, control), as
+                ``<Information>`` and HDF5 attributes of the step's group.
+
+        Raises:
+            ValueError: ``step`` does not increase, or a field's shape does not fit its
+                center.
+        """
+        if self.steps and step <= self.steps[-1]:
+            raise ValueError(f"step {step} written after step {self.steps[-1]}")
+        h5 = self.h5_path.name
+        attributes = []
+        with self._h5py.File(self.h5_path, "a") as f:
+            group = f.create_group(f"Step/{step}")
+            group.attrs["step"] = step
+            for key, value in information.items():
+                group.attrs[key] = value
+            for name, center, values in fields:
+                values = np.asarray(values, dtype=np.float64)
+                fits = {"Node": [(self.num_nodes,), (self.num_nodes, 3)],
+                        "Cell": [(self.num_cells,)]}.get(center, [])
+                if values.shape not in fits:
+                    raise ValueError(f"{name}: shape {values.shape} does not fit {center} data "
+                                     f"({self.num_nodes} nodes, {self.num_cells} cells)")
+                group.create_dataset(name, data=values)
+                kind = "Scalar" if values.ndim == 1 else "Vector"
+                dims = " ".join(str(n) for n in values.shape)
+                attributes.append(
+                    f'      <Attribute Name={quoteattr(name)} AttributeType="{kind}" '
+                    f'Center="{center}">\n'
+                    f'        <DataItem Dimensions="{dims}" NumberType="Float" Precision="8" '
+                    f'Format="HDF">{h5}:/Step/{step}/{name}</DataItem>\n'
+                    f'      </Attribute>\n')
+            f.flush()
+        info = "".join(f'      <Information Name={quoteattr(k)} Value="{float(v)!r}"/>\n'
+                       for k, v in information.items())
+        self._grids.append(f'    <Grid Name="step_{step}" GridType="Uniform">\n'
+                           f'      <Time Value="{step}"/>\n{info}{self._mesh_xml}'
+                           f'{"".join(attributes)}    </Grid>\n')
+        self.steps.append(step)
+        self._write_xml()
+
+    def _write_xml(self) -> None:
+        """Replace the XML atomically: a reader (or a kill) sees the old or the new one."""
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with open(tmp, "w") as f:
+            f.write('<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'
+                    '  <Grid Name="TimeSeries" GridType="Collection" '
+                    'CollectionType="Temporal">\n')
+            f.writelines(self._grids)
+            f.write("  </Grid>\n  </Domain>\n</Xdmf>\n")
+        os.replace(tmp, self.path)

@@ -1,7 +1,9 @@
 """Command line: ``contactdamage run | check | mesh | scenes``.
 
-Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr),
-3 a run that did not converge (its results up to the last converged step are on disk).
+Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr; an
+unusable or busy ``--out`` folder is ``error: --out: <reason>``), 3 a run that did not
+converge (its results up to the last converged step are on disk), 130 / 143 a run ended by
+SIGINT / SIGTERM after its last completed step (the summary says so).
 """
 
 from __future__ import annotations
@@ -49,6 +51,12 @@ def _warn_line(message, category, filename, lineno, file=None, line=None):
     sys.stderr.write(f"warning: {message}\n")
 
 
+def _rank() -> int:
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.rank
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -71,12 +79,19 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         from mpi4py import MPI
 
-        from contactdamage.run import run_scene
+        from contactdamage.run import Interrupted, StopSignals, run_scene
 
         out = args.out or Path("results") / scene.name
-        summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=args.quiet)
+        try:
+            with StopSignals() as stop:
+                summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=args.quiet, stop=stop)
+        except Interrupted as err:
+            if MPI.COMM_WORLD.rank == 0:
+                sys.stderr.write(f"{err}: the completed steps and summary.json are in {out}\n")
+            return err.exit_code
     except SceneError as err:
-        sys.stderr.write(f"error: {err}\n")
+        if err.key != "--out" or _rank() == 0:  # every rank has it: one line
+            sys.stderr.write(f"error: {err}\n")
         return EXIT_BAD_INPUT
     return 0 if summary["converged"] else EXIT_NOT_CONVERGED
 

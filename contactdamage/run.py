@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -11,25 +13,99 @@ from mpi4py import MPI
 from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.problem import DamageProblem
+from contactdamage.results_folder import ResultsFolder
 from contactdamage.scene import Scene
-from contactdamage.solver import run_load_steps
+from contactdamage.solver import RunResult, StepRecord, run_load_steps
+
+
+class Interrupted(Exception):
+    """A run stopped by SIGINT or SIGTERM after a completed step; its summary is on disk.
+
+    Args:
+        signum: The signal.
+        step: The last completed step (0: none).
+    """
+
+    def __init__(self, signum: int, step: int):
+        self.signum = signum
+        self.step = step
+        self.signal_name = signal.Signals(signum).name
+        super().__init__(f"interrupted by {self.signal_name} at step {step}")
+
+    @property
+    def exit_code(self) -> int:
+        """128 + the signal number, as a shell reports a process that the signal ended."""
+        return 128 + self.signum
+
+
+class StopSignals:
+    """While active, SIGINT and SIGTERM ask the run to stop at its next safe point.
+
+    The handler only records the signal: raising from it could unwind through a PETSc call
+    (and surface as a PETSc error), so the run checks the record after each step, where
+    the state is a converged one. The first signal also restores the default action, so a
+    second one ends the process at once, even inside a long solve (no summary then).
+    Handlers can only be installed from the main thread; elsewhere this does nothing.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.signum = 0
+        self._previous = {}
+        self._handler = self._handle  # one bound method, to recognise it in rearm()
+
+    def __enter__(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = {s: signal.signal(s, self._handler) for s in self.SIGNALS}
+        return self
+
+    def rearm(self) -> None:
+        """Reinstall the handlers if a library replaced them (``gmsh.finalize()`` puts back
+        the SIGINT handler it found when gmsh was imported)."""
+        if self.signum:
+            return
+        for s in self._previous:
+            if signal.getsignal(s) is not self._handler:
+                signal.signal(s, self._handler)
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        self._previous = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        self.signum = signum
+        for s in self.SIGNALS:
+            signal.signal(s, signal.SIG_DFL)
+
+    def check(self, comm: MPI.Comm, step: int) -> None:
+        """Raise :class:`Interrupted` on every rank if any rank got a signal (collective:
+        the ranks must leave the step loop together)."""
+        self.rearm()
+        signum = comm.allreduce(self.signum, op=MPI.MAX)
+        if signum:
+            raise Interrupted(signum, step)
 
 
 def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
-              quiet: bool = False) -> dict:
+              quiet: bool = False, stop: StopSignals | None = None) -> dict:
     """Mesh, solve and write a scene.
 
     Args:
         scene: The validated scene.
-        out_dir: Results folder.
+        out_dir: Results folder (an earlier run's outputs in it are removed first).
         comm: Communicator the mesh is distributed over.
         quiet: No progress lines.
+        stop: Signals that end the run after the current step (None: not checked).
 
     Returns:
         The summary (also written as ``summary.json``).
 
     Raises:
-        SceneError: The scene does not fit its mesh (e.g. a missing group).
+        SceneError: The scene does not fit its mesh (e.g. a missing group), or ``out_dir``
+            cannot be used (key ``--out``; checked before meshing).
+        Interrupted: ``stop`` got a signal; the summary says so and is on disk.
     """
     logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
     start = time.perf_counter()
@@ -38,21 +114,39 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         if comm.rank == 0 and not quiet:
             print(line, flush=True)
 
-    mesh_data = build_mesh(scene.geometry, comm, gdim=scene.dim)
-    problem = DamageProblem(scene, mesh_data)
-    log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), results in {out_dir}")
-    writer = ResultsWriter(out_dir, problem)
-    result = None
-    try:
-        result = run_load_steps(problem, writer.write_step, log)
-    finally:
-        if result is None:  # an exception escaped: still close the files that hold the steps
-            from contactdamage.solver import RunResult
+    with ResultsFolder.claim(out_dir, comm):
+        mesh_data = build_mesh(scene.geometry, comm, gdim=scene.dim)
+        if stop is not None:
+            stop.rearm()
+        problem = DamageProblem(scene, mesh_data)
+        log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
+            f"results in {out_dir}")
+        writer = ResultsWriter(out_dir, problem)
+        records: list[StepRecord] = []  # the steps done, should the solver not return
 
-            result = RunResult(converged=False, reason="interrupted by an error")
-        summary = writer.finish(result, time.perf_counter() - start)
-        problem.destroy()
+        def on_step(record: StepRecord) -> None:
+            records.append(record)
+            writer.write_step(record)
+            if stop is not None:  # after the write: step N is complete on disk
+                stop.check(comm, record.step)
+
+        result = interrupted = None
+        try:
+            if stop is not None:
+                stop.check(comm, 0)  # a signal while meshing
+            result = run_load_steps(problem, on_step, log)
+        except Interrupted as err:
+            interrupted = err
+            result = RunResult(converged=False, reason=str(err), history=records)
+        finally:
+            if result is None:  # an exception escaped: still close the files that hold the steps
+                result = RunResult(converged=False, reason="interrupted by an error",
+                                   history=records)
+            summary = writer.finish(result, time.perf_counter() - start)
+            problem.destroy()
     log(f"{'converged' if summary['converged'] else 'NOT converged'}: {summary['reason']}; "
         f"D_max {summary['D_max']:.4f}, peak force {summary['peak_force']:.5e} N, "
         f"{summary['wall_time_s']:.1f} s")
+    if interrupted is not None:
+        raise interrupted
     return summary

@@ -193,6 +193,15 @@ class TimeSeriesFile:
         """
         if self.steps and step <= self.steps[-1]:
             raise ValueError(f"step {step} written after step {self.steps[-1]}")
+        checked = []
+        for name, center, values in fields:  # all checked before the file is touched
+            values = np.asarray(values, dtype=np.float64)
+            fits = {"Node": [(self.num_nodes,), (self.num_nodes, 3)],
+                    "Cell": [(self.num_cells,)]}.get(center, [])
+            if values.shape not in fits:
+                raise ValueError(f"{name}: shape {values.shape} does not fit {center} data "
+                                 f"({self.num_nodes} nodes, {self.num_cells} cells)")
+            checked.append((name, center, values))
         h5 = self.h5_path.name
         attributes = []
         with self._h5py.File(self.h5_path, "a") as f:
@@ -200,13 +209,7 @@ class TimeSeriesFile:
             group.attrs["step"] = step
             for key, value in information.items():
                 group.attrs[key] = value
-            for name, center, values in fields:
-                values = np.asarray(values, dtype=np.float64)
-                fits = {"Node": [(self.num_nodes,), (self.num_nodes, 3)],
-                        "Cell": [(self.num_cells,)]}.get(center, [])
-                if values.shape not in fits:
-                    raise ValueError(f"{name}: shape {values.shape} does not fit {center} data "
-                                     f"({self.num_nodes} nodes, {self.num_cells} cells)")
+            for name, center, values in checked:
                 group.create_dataset(name, data=values)
                 kind = "Scalar" if values.ndim == 1 else "Vector"
                 dims = " ".join(str(n) for n in values.shape)

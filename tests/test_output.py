@@ -1,0 +1,309 @@
+"""The results folder: the XDMF time series as meshio and h5py read it, kill-safety, signals,
+stale outputs of an earlier run, concurrent runs and unusable ``--out`` folders.
+
+The runs are the small homogeneous tension block: its displacement is linear,
+u_y = y * value * load factor, which tells whether the nodal data sits at the right nodes.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from mpi4py import MPI
+
+from contactdamage import cli
+from contactdamage.results_folder import LOCK_NAME, OUTPUTS, ResultsFolder
+from contactdamage.run import run_scene
+from contactdamage.scene import SceneError, load_scene
+from contactdamage.xdmf import TimeSeriesFile
+
+SMALL = ["geometry.mesh_size=0.25", "loading.steps=5", "output.plots=false"]
+CELL_FIELDS = {"D", "D_t", "D_c", "equivalent_strain", "sigma_xx", "sigma_yy", "sigma_xy",
+               "sigma_zz", "sigma_1", "sigma_2", "sigma_3", "von_mises"}
+# The environment of a run started as a subprocess (root in the project's containers).
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+           OMPI_MCA_rmaps_base_oversubscribe="1")
+
+
+def _read_series(folder) -> tuple[np.ndarray, list]:
+    """Points and every step (time, point data, cell data) of a folder's fields.xdmf."""
+    import meshio
+
+    with meshio.xdmf.TimeSeriesReader(str(folder / "fields.xdmf")) as reader:
+        points, cells = reader.read_points_cells()
+        assert len(cells) == 1
+        steps = [reader.read_data(k) for k in range(reader.num_steps)]
+    return points, steps
+
+
+def _load_factors(folder) -> list[float]:
+    root = ET.parse(folder / "fields.xdmf").getroot()
+    return [float(i.get("Value")) for i in root.iter("Information")
+            if i.get("Name") == "load_factor"]
+
+
+def _check_step(points, point_data, cell_data, load_factor, value) -> None:
+    """Every field at one step, float64, the displacement the homogeneous one."""
+    assert set(point_data) == {"displacement"}
+    assert set(cell_data) == CELL_FIELDS
+    u = point_data["displacement"]
+    assert u.dtype == np.float64 and u.shape == (len(points), 3)
+    np.testing.assert_allclose(u[:, 1], points[:, 1] * value * load_factor, rtol=0,
+                               atol=1e-12 * abs(value))
+    assert np.all(u[:, 2] == 0)
+    for name, (values,) in cell_data.items():
+        assert values.dtype == np.float64, name
+
+
+def test_meshio_reads_every_field_at_every_step(shared_tmp):
+    """output.every = 2 over 5 steps: the initial state, steps 2 and 4 and the final state,
+    each with every field (D too) in float64; time is the step number, the load factor is
+    the step's <Information>."""
+    scene = load_scene("block_tension", [*SMALL, "output.every=2"])
+    summary = run_scene(scene, shared_tmp / "r", quiet=True)
+    if MPI.COMM_WORLD.rank == 0:
+        points, steps = _read_series(shared_tmp / "r")
+        assert [t for t, _, _ in steps] == [0, 2, 4, 5]
+        loads = _load_factors(shared_tmp / "r")
+        assert loads == pytest.approx([0, 0.4, 0.8, 1.0], rel=1e-14)
+        rows = np.genfromtxt(shared_tmp / "r" / "history.csv", delimiter=",", names=True)
+        assert loads[1:] == pytest.approx(rows["load_factor"][[1, 3, 4]], rel=1e-15)
+        for (_, point_data, cell_data), load in zip(steps, loads, strict=True):
+            _check_step(points, point_data, cell_data, load, scene.loading.value)
+        initial, final = steps[0][2], steps[-1][2]
+        assert all(np.all(initial[name][0] == 0) for name in CELL_FIELDS)
+        # The damage of the homogeneous block is uniform; its cell mean is the point value.
+        assert final["D"][0] == pytest.approx(np.full(summary["num_cells"], summary["D_max"]),
+                                              rel=1e-12)
+        assert len(points) == summary["num_dofs"] // 2
+
+
+def test_mesh_is_written_once(shared_tmp):
+    """The mesh is two HDF5 datasets that every step's grid names; each step holds only its
+    own fields."""
+    import h5py
+
+    run_scene(load_scene("block_tension", SMALL), shared_tmp / "m", quiet=True)
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    root = ET.parse(shared_tmp / "m" / "fields.xdmf").getroot()
+    domain = root.find("Domain")
+    assert [g.get("CollectionType") for g in domain.findall("Grid")] == ["Temporal"]
+    grids = domain.findall("Grid/Grid")
+    assert len(grids) == 6 and all(g.get("GridType") == "Uniform" for g in grids)
+    for grid in grids:
+        assert grid.find("Geometry/DataItem").text == "fields.h5:/Mesh/geometry"
+        assert grid.find("Topology/DataItem").text == "fields.h5:/Mesh/topology"
+        for item in grid.iter("DataItem"):
+            assert item.get("Format") == "HDF" and item.get("Precision") == "8"
+        for item in grid.findall("Attribute/DataItem"):
+            assert item.get("NumberType") == "Float"
+    with h5py.File(shared_tmp / "m" / "fields.h5", "r") as h5:
+        assert set(h5) == {"Mesh", "Step"}
+        assert set(h5["Mesh"]) == {"geometry", "topology"}
+        assert sorted(h5["Step"], key=int) == [str(n) for n in range(6)]
+        for step in h5["Step"].values():
+            assert set(step) == CELL_FIELDS | {"displacement"}
+            assert step.attrs["step"] == int(step.name.rsplit("/", 1)[1])
+        n = len(h5["Mesh/geometry"])
+        assert h5["Mesh/topology"][()].min() == 0 and h5["Mesh/topology"][()].max() == n - 1
+
+
+@pytest.mark.serial
+def test_serial_and_parallel_files_are_the_same(tmp_path):
+    """The mesh in input order: one and two ranks write the same XML, the same mesh and the
+    same fields (to rounding), quadrilaterals included (their node order differs)."""
+    import h5py
+
+    args = [sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
+            *[a for s in [*SMALL, 'geometry.cell="quadrilateral"'] for a in ("--set", s)]]
+    for command, out in ((args, "s"), (["mpirun", "-n", "2", *args], "p")):
+        done = subprocess.run([*command, "--out", str(tmp_path / out)], env=ENV,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+    s, p = tmp_path / "s", tmp_path / "p"
+    assert (s / "fields.xdmf").read_text() == (p / "fields.xdmf").read_text()
+    with h5py.File(s / "fields.h5", "r") as a, h5py.File(p / "fields.h5", "r") as b:
+        for name in ("Mesh/geometry", "Mesh/topology"):
+            np.testing.assert_array_equal(a[name][()], b[name][()])
+        for step in a["Step"]:
+            fields = {name: a["Step"][step][name][()] for name in a["Step"][step]}
+            # Rounding is relative to the stress level, also for a component that is ~0.
+            stress = max(np.abs(v).max() for k, v in fields.items()
+                         if k.startswith("sigma") or k == "von_mises")
+            for name, x in fields.items():
+                scale = stress if name.startswith("sigma") else np.abs(x).max()
+                np.testing.assert_allclose(b["Step"][step][name][()], x, rtol=0,
+                                           atol=1e-9 * max(scale, 1e-300), err_msg=name)
+
+
+def _start(out, *overrides):
+    """A long run (many small steps) in a subprocess, and a wait for its first rows."""
+    command = [sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
+               "--out", str(out), "--set", "geometry.mesh_size=0.25",
+               "--set", "loading.steps=5000", "--set", "output.plots=false",
+               *[a for s in overrides for a in ("--set", s)]]
+    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    return proc
+
+
+def _wait_rows(proc, out, rows: int, timeout: float = 120) -> int:
+    """Wait until history.csv has ``rows`` steps; returns how many it has then."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()
+        history = out / "history.csv"
+        if history.exists():
+            n = len(history.read_text().splitlines()) - 1
+            if n >= rows:
+                return n
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError("the run did not start")
+
+
+@pytest.mark.serial
+def test_sigkill_leaves_the_completed_steps_readable(tmp_path):
+    """SIGKILL at any moment: fields.xdmf names complete steps only, all readable."""
+    out = tmp_path / "k"
+    proc = _start(out)
+    seen = _wait_rows(proc, out, 4)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "summary.json").exists()
+    points, steps = _read_series(out)
+    rows = len((out / "history.csv").read_text().splitlines()) - 1
+    # The history row of a step is written before its fields: at most one step behind.
+    assert seen <= len(steps) <= rows + 1
+    assert [t for t, _, _ in steps] == list(range(len(steps)))
+    loads = _load_factors(out)
+    for (_, point_data, cell_data), load in zip(steps, loads, strict=True):
+        _check_step(points, point_data, cell_data, load, load_scene("block_tension").loading.value)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_signal_ends_the_run_with_a_summary(tmp_path, signum, code):
+    """SIGTERM / SIGINT: exit 143 / 130 after the current step, the summary says why and
+    counts the steps of history.csv, the fields hold them all; no traceback."""
+    out = tmp_path / "s"
+    proc = _start(out)
+    _wait_rows(proc, out, 3)
+    proc.send_signal(signum)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, stderr
+    assert "Traceback" not in stderr
+    assert len(stderr.strip().splitlines()) == 1
+    summary = json.loads((out / "summary.json").read_text())
+    rows = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
+    name = signal.Signals(signum).name
+    assert summary["converged"] is False
+    assert summary["reason"] == f"interrupted by {name} at step {len(rows)}"
+    assert summary["steps"] == len(rows) == rows["step"][-1]
+    assert summary["load_factor"] == rows["load_factor"][-1]
+    _, steps = _read_series(out)
+    assert [t for t, _, _ in steps] == list(range(len(rows) + 1))
+
+
+@pytest.mark.serial
+def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, capsys):
+    """The folder of a live run is locked: a second run exits 2 with one line naming the
+    first run's pid, before it meshes, and leaves the first run's files alone."""
+    out = tmp_path / "busy"
+    proc = _start(out)
+    try:
+        _wait_rows(proc, out, 2)
+        code = cli.main(["run", "block_tension", "--out", str(out), "--quiet"])
+        err = capsys.readouterr().err
+        assert code == cli.EXIT_BAD_INPUT
+        assert err == (f"error: --out: {out} is being written by another run "
+                       f"(pid {proc.pid})\n")
+        _wait_rows(proc, out, len((out / "history.csv").read_text().splitlines()))
+        assert (out / "fields.xdmf").exists() and (out / "scene.toml").exists()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+    assert proc.returncode == 143
+    # The lock went with the run: the folder is free again.
+    ResultsFolder.claim(out, MPI.COMM_SELF).release()
+
+
+def test_rerun_removes_the_earlier_outputs_only(shared_tmp):
+    """A run first removes every file an earlier run may have left (these ones are not
+    written by the new run), never a file of the user's."""
+    out = shared_tmp / "again"
+    comm = MPI.COMM_WORLD
+    if comm.rank == 0:
+        out.mkdir()
+        for name in (*OUTPUTS, "notes.txt", "other.png"):
+            (out / name).write_text("old\n")
+    comm.barrier()
+    run_scene(load_scene("block_tension", SMALL), out, quiet=True)
+    comm.barrier()
+    for name in ("profile.csv", "contact_nodes.csv", "damage.png", "force_displacement.png",
+                 "fields.xdmf.tmp"):
+        assert not (out / name).exists(), name
+    assert json.loads((out / "summary.json").read_text())["converged"] is True
+    assert (out / "notes.txt").read_text() == "old\n"
+    assert (out / "other.png").read_text() == "old\n"
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [LOCK_NAME, "fields.h5", "fields.xdmf", "history.csv", "notes.txt", "other.png",
+         "scene.toml", "summary.json"])
+
+
+@pytest.mark.parametrize("where", ["file", "below a file"])
+def test_out_that_is_a_file_is_one_line_and_exit_2(shared_tmp, capsys, monkeypatch, where):
+    """--out a file or below one: exit 2 on every rank (none waits for another), one line,
+    before the mesh is built."""
+    import contactdamage.run
+
+    def no_mesh(*args, **kwargs):
+        raise AssertionError("meshed before checking --out")
+
+    monkeypatch.setattr(contactdamage.run, "build_mesh", no_mesh)
+    file = shared_tmp / "a_file"
+    if MPI.COMM_WORLD.rank == 0:
+        file.write_text("not a folder\n")
+    MPI.COMM_WORLD.barrier()
+    out = file if where == "file" else file / "sub"
+    code = cli.main(["run", "block_tension", "--out", str(out), "--quiet"])
+    assert code == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    if MPI.COMM_WORLD.rank == 0:
+        reason = "is a file, not a folder" if where == "file" else f"is below the file {file}"
+        assert err == f"error: --out: {out} {reason}\n"
+    else:
+        assert err == ""
+    assert file.read_text() == "not a folder\n"
+
+
+def test_time_series_file_rejects_bad_steps(tmp_path):
+    """Steps must increase; a field's shape must fit its center."""
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    series = TimeSeriesFile(tmp_path / f"t{MPI.COMM_WORLD.rank}.xdmf", points,
+                            np.array([[0, 1, 2]]), "Triangle")
+    series.write_step(0, [("a", "Node", np.zeros(3)), ("b", "Cell", np.zeros(1))], {})
+    with pytest.raises(ValueError, match="after step 0"):
+        series.write_step(0, [], {})
+    with pytest.raises(ValueError, match="does not fit Cell"):
+        series.write_step(1, [("b", "Cell", np.zeros(3))], {})
+    with pytest.raises(ValueError, match="does not fit Node"):
+        series.write_step(2, [("u", "Node", np.zeros((3, 2)))], {})
+
+
+def test_claim_reports_a_busy_folder(shared_tmp):
+    """The lock is per run: a second claim of a claimed folder fails with the holder's pid."""
+    comm = MPI.COMM_WORLD
+    with ResultsFolder.claim(shared_tmp / "lock", comm):
+        with pytest.raises(SceneError, match=r"being written by another run \(pid \d+\)"):
+            ResultsFolder.claim(shared_tmp / "lock", comm)
+    ResultsFolder.claim(shared_tmp / "lock", comm).release()

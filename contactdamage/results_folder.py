@@ -28,27 +28,45 @@ LOCK_NAME = ".contactdamage.lock"
 class ResultsFolder:
     """A claimed results folder; release it (or leave the ``with`` block) after the run.
 
-    Use :meth:`claim` to make one.
+    Use :meth:`claim` (before meshing), then :meth:`prepare` (once the run is sure to start).
+    A run that stops in between (a scene error only the mesh shows) has created nothing and
+    removed nothing.
     """
 
-    def __init__(self, path: Path, lock_fd: int | None):
+    def __init__(self, path: Path, comm: MPI.Comm, lock_fd: int | None):
         self.path = path
+        self.comm = comm
         self._lock_fd = lock_fd
 
     @classmethod
     def claim(cls, path: str | Path, comm: MPI.Comm = MPI.COMM_WORLD) -> ResultsFolder:
-        """Check ``path``, create it, lock it and remove an earlier run's outputs (collective).
+        """Check ``path`` and, if it exists, lock it (collective; creates nothing else).
 
         Raises:
-            SceneError: (key ``--out``, on every rank) the path is a file or below one,
-                cannot be created or written, or another live run holds its lock.
+            SceneError: (key ``--out``, on every rank) the path is a file or below one, is
+                not writable, or another live run holds its lock.
         """
         path = Path(path)
-        fd, error = _claim(path) if comm.rank == 0 else (None, None)
-        error = comm.bcast(error, root=0)
-        if error is not None:
-            raise SceneError("--out", error)
-        return cls(path, fd)
+        fd, error = _check(path) if comm.rank == 0 else (None, None)
+        _raise_on_every_rank(comm, error)
+        return cls(path, comm, fd)
+
+    def prepare(self) -> None:
+        """Create the folder, lock it if :meth:`claim` could not (it did not exist), and
+        remove an earlier run's outputs, ``summary.json`` first (collective).
+
+        Raises:
+            SceneError: (key ``--out``, on every rank) as :meth:`claim`, or an earlier
+                output cannot be removed.
+        """
+        error = None
+        if self.comm.rank == 0:
+            error = _create(self.path)
+            if error is None and self._lock_fd is None:
+                self._lock_fd, error = _check(self.path)
+            if error is None:
+                error = _remove_outputs(self.path)
+        _raise_on_every_rank(self.comm, error)
 
     def release(self) -> None:
         """Unlock the folder (closing the lock file releases the flock)."""
@@ -63,19 +81,25 @@ class ResultsFolder:
         self.release()
 
 
-def _claim(path: Path) -> tuple[int | None, str | None]:
-    """Rank 0's part of :meth:`ResultsFolder.claim`: (lock file descriptor, error or None)."""
+def _raise_on_every_rank(comm: MPI.Comm, error: str | None) -> None:
+    """Rank 0's verdict on every rank: no rank goes on (to a barrier) while others stop."""
+    error = comm.bcast(error, root=0)
+    if error is not None:
+        raise SceneError("--out", error)
+
+
+def _check(path: Path) -> tuple[int | None, str | None]:
+    """Rank 0: (lock file descriptor or None if ``path`` does not exist yet, error or None)."""
     existing = next((p for p in (path, *path.parents) if p.exists()), None)
     if existing is not None and not existing.is_dir():
         if existing == path:
             return None, f"{path} is a file, not a folder"
         return None, f"{path} is below the file {existing}"
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        return None, f"{path} cannot be created ({err.strerror})"
-    if not os.access(path, os.W_OK | os.X_OK):
-        return None, f"{path} is not writable"
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        return None, f"{path} is not writable" + ("" if existing == path
+                                                  else f" ({existing} is not)")
+    if existing != path:
+        return None, None  # nothing to lock yet: no other run writes a missing folder
     try:
         fd = os.open(path / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
     except OSError as err:
@@ -88,10 +112,23 @@ def _claim(path: Path) -> tuple[int | None, str | None]:
         return None, f"{path} is being written by another run (pid {pid})"
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-    try:
-        for name in OUTPUTS:
-            (path / name).unlink(missing_ok=True)
-    except OSError as err:
-        os.close(fd)
-        return None, f"{path}: cannot remove the earlier run's {name} ({err.strerror})"
     return fd, None
+
+
+def _create(path: Path) -> str | None:
+    """Rank 0: create the folder; the error or None."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        return f"{path} cannot be created ({err.strerror})"
+    return None
+
+
+def _remove_outputs(path: Path) -> str | None:
+    """Rank 0: remove the files of :data:`OUTPUTS` (only those); the error or None."""
+    for name in OUTPUTS:
+        try:
+            (path / name).unlink(missing_ok=True)
+        except OSError as err:
+            return f"cannot remove the earlier run's {path / name} ({err.strerror})"
+    return None

@@ -14,7 +14,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.problem import DamageProblem
 from contactdamage.results_folder import ResultsFolder
-from contactdamage.scene import Scene
+from contactdamage.scene import Scene, SceneError
 from contactdamage.solver import RunResult, StepRecord, run_load_steps
 
 
@@ -94,7 +94,8 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
 
     Args:
         scene: The validated scene.
-        out_dir: Results folder (an earlier run's outputs in it are removed first).
+        out_dir: Results folder (an earlier run's outputs in it are removed once the scene
+            is known to fit its mesh; see :mod:`contactdamage.results_folder`).
         comm: Communicator the mesh is distributed over.
         quiet: No progress lines.
         stop: Signals that end the run after the current step (None: not checked).
@@ -104,7 +105,8 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
 
     Raises:
         SceneError: The scene does not fit its mesh (e.g. a missing group), or ``out_dir``
-            cannot be used (key ``--out``; checked before meshing).
+            cannot be used (key ``--out``; checked before meshing: nothing is created or
+            removed for a run that stops before it solves).
         Interrupted: ``stop`` got a signal; the summary says so and is on disk.
     """
     logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
@@ -114,11 +116,16 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         if comm.rank == 0 and not quiet:
             print(line, flush=True)
 
-    with ResultsFolder.claim(out_dir, comm):
+    with ResultsFolder.claim(out_dir, comm) as folder:
         mesh_data = build_mesh(scene.geometry, comm, gdim=scene.dim)
         if stop is not None:
             stop.rearm()
         problem = DamageProblem(scene, mesh_data)
+        try:
+            folder.prepare()  # the scene fits its mesh: now clear the folder
+        except SceneError:
+            problem.destroy()
+            raise
         log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
             f"results in {out_dir}")
         writer = ResultsWriter(out_dir, problem)

@@ -239,13 +239,19 @@ def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, capsys):
 
 def test_rerun_removes_the_earlier_outputs_only(shared_tmp):
     """A run first removes every file an earlier run may have left (these ones are not
-    written by the new run), never a file of the user's."""
+    written by the new run), never a file of the user's; a run stopped by a scene error
+    that only the mesh shows removes nothing."""
     out = shared_tmp / "again"
     comm = MPI.COMM_WORLD
     if comm.rank == 0:
         out.mkdir()
         for name in (*OUTPUTS, "notes.txt", "other.png"):
             (out / name).write_text("old\n")
+    comm.barrier()
+    code = cli.main(["run", "block_tension", "--out", str(out), "--quiet",
+                     "--set", 'supports.0.group="nope"'])
+    assert code == cli.EXIT_BAD_INPUT
+    assert all((out / name).read_text() == "old\n" for name in OUTPUTS)
     comm.barrier()
     run_scene(load_scene("block_tension", SMALL), out, quiet=True)
     comm.barrier()
@@ -303,7 +309,8 @@ def test_time_series_file_rejects_bad_steps(tmp_path):
 def test_claim_reports_a_busy_folder(shared_tmp):
     """The lock is per run: a second claim of a claimed folder fails with the holder's pid."""
     comm = MPI.COMM_WORLD
-    with ResultsFolder.claim(shared_tmp / "lock", comm):
+    with ResultsFolder.claim(shared_tmp / "lock", comm) as folder:
+        folder.prepare()  # the folder did not exist: created and locked now
         with pytest.raises(SceneError, match=r"being written by another run \(pid \d+\)"):
             ResultsFolder.claim(shared_tmp / "lock", comm)
     ResultsFolder.claim(shared_tmp / "lock", comm).release()

@@ -418,7 +418,9 @@ def damage_tangent(eps: np.ndarray, committed: MazarsState, params: MazarsParame
     The update is differentiated as a whole, so the strain dependence of the weights α,
     the clips and the history are all in it; an analytic tangent that drops dα/dε is off
     by 10-50 % in mixed tension-compression states, and Newton then converges only
-    linearly. Costs 2 d(d+1)/2 extra point-law evaluations, vectorised over the points.
+    linearly. At the damage front (ε̃ within 2 h of κ_n) the loading branch is taken
+    (:func:`loading_branch`). Costs 2 d(d+1)/2 extra point-law evaluations, vectorised
+    over the points.
 
     Args:
         eps: Strains as given to :func:`full_strain`, (N, d, d).
@@ -431,18 +433,22 @@ def damage_tangent(eps: np.ndarray, committed: MazarsState, params: MazarsParame
         (N, d, d) symmetric tensors.
     """
     h = 1e-6 * params.kappa0 if step is None else step
+    history = loading_branch(committed, equivalent_strain(full_strain(eps, params.nu, state)), h)
+    return _strain_derivative(
+        lambda e: update(full_strain(e, params.nu, state), history, params).D, eps, h)
+
+
+def _strain_derivative(function, eps: np.ndarray, h: float) -> np.ndarray:
+    """dF/dε of a point function ``F(eps) -> (N,)`` by central differences, (N, d, d)."""
     d = eps.shape[1]
     tangent = np.zeros_like(eps)
     for i in range(d):
         for j in range(i, d):
             de = np.zeros((d, d))
+            # An off-diagonal pair moved by h/2 each changes F by G_ij h (G is symmetric).
             de[i, j] = de[j, i] = 0.5 * h if i != j else h
-            plus = update(full_strain(eps + de, params.nu, state), committed, params).D
-            minus = update(full_strain(eps - de, params.nu, state), committed, params).D
-            slope = (plus - minus) / (2 * h)
-            # An off-diagonal pair moved by h/2 each changes D by G_ij h (G is symmetric).
-            tangent[:, i, j] = slope
-            tangent[:, j, i] = tangent[:, i, j]
+            slope = (function(eps + de) - function(eps - de)) / (2 * h)
+            tangent[:, i, j] = tangent[:, j, i] = slope
     return tangent
 
 
@@ -497,17 +503,9 @@ def driven_damage_tangents(eps: np.ndarray, committed: MazarsState, params: Maza
     h = 1e-6 * params.kappa0 if step is None else step
     eps_driving = np.asarray(eps_driving, dtype=float)
     history = loading_branch(committed, eps_driving, h)
-    d = eps.shape[1]
-    tangent = np.zeros_like(eps)
-    for i in range(d):
-        for j in range(i, d):
-            de = np.zeros((d, d))
-            de[i, j] = de[j, i] = 0.5 * h if i != j else h
-            plus = update(full_strain(eps + de, params.nu, state), history, params,
-                          eps_driving).D
-            minus = update(full_strain(eps - de, params.nu, state), history, params,
-                           eps_driving).D
-            tangent[:, i, j] = tangent[:, j, i] = (plus - minus) / (2 * h)
+    tangent = _strain_derivative(
+        lambda e: update(full_strain(e, params.nu, state), history, params, eps_driving).D,
+        eps, h)
     eps3 = full_strain(eps, params.nu, state)
     plus = update(eps3, history, params, eps_driving + h).D
     minus = update(eps3, history, params, eps_driving - h).D

@@ -109,6 +109,8 @@ class DamageProblem:
         # Newton on the gradient model is monolithic: eps_bar is an unknown beside u, and
         # D depends on both (dD/deps = G at fixed eps_bar, dD/deps_bar = H; N = deps_eq/deps).
         self.monolithic = self.newton and isinstance(self.regularisation, GradientSmoother)
+        # Dissipation-controlled steps need the coupled Jacobian: Newton schemes only.
+        self.dissipation_control = self.newton and scene.solver.path == "auto"
         if self.newton:
             tensor_space = compat.quadrature_tensor_space(msh, self.qdeg, (self.gdim, self.gdim))
             self.G = fem.Function(tensor_space)
@@ -294,7 +296,7 @@ class DamageProblem:
         self.jacobian_form = fem.form(jacobian)
         if self.monolithic:
             self._nonlocal_forms(v, du)
-        if self.newton:
+        if self.dissipation_control:
             self._dissipation_forms(v)
 
     def _dissipation_forms(self, v) -> None:
@@ -469,7 +471,7 @@ class DamageProblem:
     def commit_history(self) -> None:
         """Accept the trial state as the history of the converged step."""
         self.committed = self.trial.copy()
-        if self.newton:
+        if self.dissipation_control:
             self.D_committed.x.array[:] = self.committed.D
         if self.monolithic:
             self._e_committed = self.regularisation.field.x.array.copy()

@@ -58,8 +58,11 @@ ROUND_OFF_STEP = 1e-12
 STALL_WINDOW = 40
 
 # A load step that dissipates more than this fraction of the energy stored at its start
-# has jumped across a snap-back (run_load_steps hands over to dissipation control).
-JUMP_FRACTION = 0.1
+# has jumped across a snap-back (run_load_steps hands over to dissipation control, at
+# ARC_FRACTION of the stored energy a step). The homogeneous block's first damaging step
+# dissipates 0.12 of it; the weak-band bar's jump twelve times it.
+JUMP_FRACTION = 0.5
+ARC_FRACTION = 0.05
 
 # How closely a dissipation-controlled step meets its dissipation: the constraint only
 # parametrises the path, and near the kinks of D = max(D_n, ...) Newton meets it slowly.
@@ -184,8 +187,8 @@ class NewtonTest:
         r = self.residuals
         if not r:
             return f"Newton stopped before its first residual ({what})"
-        tail = r[-6:]
-        if len(tail) >= 4 and max(tail) <= 1.5 * min(tail):
+        tail = r[-4:]
+        if len(r) >= 5 and max(tail) <= 1.5 * min(tail):
             how = (f"the residual stagnated at {tail[-1]:.2e} N (tolerance {self.atol:.2e} N; "
                    "a Jacobian that does not match the residual, or a cycling active set)")
         elif len(r) >= 2 and r[-1] > r[0]:
@@ -194,6 +197,19 @@ class NewtonTest:
             how = (f"the residual fell from {r[0]:.2e} to {r[-1]:.2e} N, short of "
                    f"{self.atol:.2e} N")
         return f"Newton failed after {iterations} iterations: {what}; {how}"
+
+
+def _newton_snes(comm, prefix: str, function: tuple, jacobian: tuple, solver,
+                 max_it: int) -> PETSc.SNES:
+    """A SNES with its callbacks (``(callback, vector)``, ``(callback, matrix)``), options
+    prefix and the scene's tolerances; its type and options are set by the caller."""
+    snes = PETSc.SNES().create(comm)
+    snes.setOptionsPrefix(prefix)
+    snes.setFunction(*function)
+    snes.setJacobian(*jacobian)
+    # stol = 0: a short Newton step is no proof of convergence when the tangent is inexact.
+    snes.setTolerances(rtol=solver.snes_rtol, atol=solver.snes_atol, stol=0.0, max_it=max_it)
+    return snes
 
 
 class DisplacementSolver:
@@ -218,13 +234,8 @@ class DisplacementSolver:
             self.A_bulk.assemble()
             self.A = self.pairing.create_matrix(self.A_bulk)
         self.x = compat.petsc_vec(problem.u).copy()
-        self.snes = PETSc.SNES().create(problem.comm)
-        self.snes.setOptionsPrefix(prefix)
-        self.snes.setFunction(self._residual, self.b)
-        self.snes.setJacobian(self._jacobian, self.A)
-        # stol = 0: a short Newton step is no proof of convergence when the tangent is inexact.
-        self.snes.setTolerances(rtol=s.snes_rtol, atol=s.snes_atol, stol=0.0,
-                                max_it=s.snes_max_it)
+        self.snes = _newton_snes(problem.comm, prefix, (self._residual, self.b),
+                                 (self._jacobian, self.A), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
                     **_linear_solver_options(s.linear_solver)}
         if problem.contact is not None or problem.pairing is not None:
@@ -241,12 +252,9 @@ class DisplacementSolver:
             # oscillate when slip leaves a body held by a few sticking nodes (a near-free
             # rigid motion; the eccentric blocks at mu = 0.1): a trust-region Newton is the
             # second try of a step before it is cut (prefix cd_fallback_).
-            self.fallback = PETSc.SNES().create(problem.comm)
-            self.fallback.setOptionsPrefix(prefix + "fallback_")
-            self.fallback.setFunction(self._residual, self.b)
-            self.fallback.setJacobian(self._jacobian, self.A)
-            self.fallback.setTolerances(rtol=s.snes_rtol, atol=s.snes_atol, stol=0.0,
-                                        max_it=4 * s.snes_max_it)
+            self.fallback = _newton_snes(problem.comm, prefix + "fallback_",
+                                         (self._residual, self.b), (self._jacobian, self.A),
+                                         s, 4 * s.snes_max_it)
             _set_from_options(self.fallback, prefix + "fallback_",
                               {**defaults, "snes_type": "newtontr"})
             self.fallback_test = self.convergence_test(prefix + "fallback_", defaults)
@@ -409,12 +417,8 @@ class MonolithicSolver:
         n_e = self.b_e.getLocalSize()
         self.x = PETSc.Vec().createMPI((self.n_u + n_e, PETSc.DECIDE), comm=problem.comm)
         self.F = self.x.duplicate()
-        self.snes = PETSc.SNES().create(problem.comm)
-        self.snes.setOptionsPrefix(prefix)
-        self.snes.setFunction(self._residual, self.F)
-        self.snes.setJacobian(self._jacobian, self.J)
-        self.snes.setTolerances(rtol=s.snes_rtol, atol=s.snes_atol, stol=0.0,
-                                max_it=s.snes_max_it)
+        self.snes = _newton_snes(problem.comm, prefix, (self._residual, self.F),
+                                 (self._jacobian, self.J), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
                     "snes_divergence_tolerance": -1,
                     **_linear_solver_options(s.linear_solver)}
@@ -615,10 +619,10 @@ class DissipationControl:
                 self.ksp.solve(self.F, self.a)
                 self.ksp.solve(self.F_lam, self.b)
                 slope = self.c.dot(self.b)
-                if slope == 0:
+                if slope == 0 and it == 0:
                     raise NothingToDissipate("no point can damage further along this step "
                                              "(the dissipation does not respond to the load)")
-                if not math.isfinite(slope):
+                if slope == 0 or not math.isfinite(slope):
                     break
                 dlam = (gap - self.c.dot(self.a)) / slope
                 x.axpy(-1.0, self.a)
@@ -967,7 +971,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     s = problem.scene.solver
     solver = MonolithicSolver(problem) if problem.monolithic else DisplacementSolver(problem)
     fixed_point = None if problem.newton else DamageFixedPoint(problem, solver)
-    arc = DissipationControl(problem, solver) if problem.newton and s.path == "auto" else None
+    arc = DissipationControl(problem, solver) if problem.dissipation_control else None
     u_vec = compat.petsc_vec(problem.u)
     u_prev = u_vec.copy()        # converged displacement of the last step
     increment = u_vec.copy()     # its increment, the predictor of the next step
@@ -979,6 +983,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     dissipated, dtau, dtau_increment, rising = 0.0, 0.0, 0.0, 0  # dissipation control
     stored = 0.0  # elastic energy of the last converged step
     followed = False  # the last step was dissipation-controlled
+    elastic_at = -1.0  # where dissipation control last found nothing to dissipate
     result = RunResult(converged=True, reason="reached load factor 1")
     start = time.perf_counter()
     try:
@@ -1023,10 +1028,11 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     log("  dissipation control overshot the end: load control for the last step")
                     continue
                 if isinstance(failure, NothingToDissipate):
-                    dtau, dlam = 0.0, nominal
+                    dtau, dlam, elastic_at = 0.0, nominal, lam
                     log(f"  {failure}: load control from here")
                     continue
-                if not controlled and arc is not None and problem.largest(problem.committed.D) > 1e-9:
+                if (not controlled and arc is not None and elastic_at != lam
+                        and problem.largest(problem.committed.D) > 1e-9):
                     # The peak, or a snap-back: let the dissipation drive the step instead.
                     dtau = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
                     log(f"  {failure}; dissipation control from here, {dtau:.4g} J/m a step")
@@ -1048,14 +1054,14 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     dlam /= 2
                     log(f"  cut: {failure}; retrying with load increment {dlam:.4g}")
                 continue
-            step_dissipation = problem.step_dissipation() if problem.newton else 0.0
+            step_dissipation = problem.step_dissipation() if arc is not None else 0.0
             if (not controlled and arc is not None and stored > 0
                     and step_dissipation > JUMP_FRACTION * stored):
-                # The step released more than a tenth of the stored energy through damage:
+                # The step released half the stored energy or more through damage:
                 # a jump across a snap-back to a far branch, not a step along the path.
                 _restore(problem, u_prev)
                 problem.set_load(lam)
-                dtau = 0.5 * JUMP_FRACTION * stored
+                dtau = ARC_FRACTION * stored
                 log(f"  the step to load factor {target:.6g} dissipated {step_dissipation:.4g} "
                     f"J/m of the {stored:.4g} stored: dissipation control from here, "
                     f"{dtau:.4g} J/m a step")
@@ -1077,7 +1083,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 if snes_its <= s.growth_iterations:
                     dtau *= 2
                 if rising >= 2:
-                    dtau, dlam = 0.0, nominal
+                    dtau, dlam = 0.0, min(nominal, lam_increment)
             elif iterations <= s.growth_iterations:
                 dlam = min(nominal, 2 * dlam)
             if arc is not None:

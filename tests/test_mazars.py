@@ -14,6 +14,7 @@ import warnings
 import numpy as np
 import pytest
 
+from contactdamage import mazars
 from contactdamage.mazars import (
     COMPRESSION,
     STRAIN_STATES,
@@ -527,3 +528,49 @@ def test_damage_tangent_against_closed_form():
     held = MazarsState(kappa=2 * kappa, D=np.full(50, 0.99), D_t=np.full(50, 0.99),
                        D_c=np.zeros(50))
     assert np.all(damage_tangent(eps, held, p, "plane_strain") == 0.0)
+
+
+def _central(function, eps, h):
+    """Central differences of a point function over the in-plane strain components."""
+    out = np.zeros_like(eps)
+    for i in range(2):
+        for j in range(2):
+            de = np.zeros((2, 2))
+            de[i, j] += 0.5 * h
+            de[j, i] += 0.5 * h
+            out[:, i, j] = (function(eps + de) - function(eps - de)) / (2 * h)
+    return out
+
+
+@pytest.mark.parametrize("state", ["plane_strain", "plane_stress"])
+def test_equivalent_strain_tangent_matches_differences(state):
+    rng = np.random.default_rng(3)
+    eps = rng.standard_normal((50, 2, 2)) * 1e-4
+    eps = 0.5 * (eps + np.swapaxes(eps, 1, 2))
+    exact = mazars.equivalent_strain_tangent(eps, 0.2, state)
+    fd = _central(lambda e: mazars.equivalent_strain(mazars.full_strain(e, 0.2, state)),
+                  eps, 1e-10)
+    assert np.max(np.abs(exact - fd)) < 1e-6 * np.max(np.abs(fd))
+
+
+def test_driven_tangents_take_the_loading_branch_at_the_front():
+    """At the front (driving strain = kappa_n) dD/d(eps_bar) is the loading slope dD/dkappa,
+    not the half a central difference across the kink of max(kappa_n, eps_bar) gives; away
+    from it the tangents are the plain central differences of the update."""
+    p = mazars.COMPRESSION
+    eps = np.zeros((2, 2, 2))
+    eps[:, 0, 0], eps[:, 1, 1] = 3e-4, -1e-4
+    kappa = np.array([3e-4, 3e-4])
+    committed = mazars.update(mazars.full_strain(eps, p.nu, "plane_strain"),
+                              mazars.MazarsState.initial(2, p), p, eps_driving=kappa)
+    driving = np.array([3e-4, 4e-4])  # on the front, and loading past it
+    _, slope = mazars.driven_damage_tangents(eps, committed, p, "plane_strain", driving)
+    h = 1e-12
+    eps3 = mazars.full_strain(eps, p.nu, "plane_strain")
+    forward = (mazars.update(eps3, committed, p, driving + h).D
+               - mazars.update(eps3, committed, p, driving).D) / h
+    assert slope[0] == pytest.approx(forward[0], rel=1e-4)
+    assert slope[1] == pytest.approx(forward[1], rel=1e-4)
+    assert forward[0] > 0
+    # The committed history is left as it was.
+    assert np.array_equal(committed.kappa, kappa)

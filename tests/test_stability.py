@@ -1,0 +1,253 @@
+"""Where the coupled solves used to stop, and what now gets them through (docs/stability.md).
+
+* Newton's convergence test accepts an iterate that can get no closer (an update at
+  round-off, or a residual that stopped falling at a kink of the damage law) once it meets
+  the step's equilibrium tolerance, and says in words why a solve failed.
+* The staggered damage loop gives up as soon as it stops contracting.
+* ``solver.scheme = "newton"`` on the gradient model is monolithic: Newton on (u, eps_bar)
+  with the consistent tangent; before the peak it lands on the staggered loop's states.
+* Dissipation-controlled steps follow a snap-back that displacement control jumps across.
+* Loads by obstacles alone (``loading.kind = "none"``) and the run's step budget.
+"""
+
+import types
+
+import numpy as np
+import pytest
+from test_control import closed_form, weak_bar, weak_bar_scene  # noqa: F401 (fixture)
+
+from mpi4py import MPI
+
+from contactdamage import cli, compat
+from contactdamage import solver as solvers
+from contactdamage.geometry import build_mesh
+from contactdamage.problem import DamageProblem
+from contactdamage.run import run_scene
+from contactdamage.scene import SceneError, load_scene, scene_from_dict
+
+
+class _Tolerances:
+    snes_atol, snes_rtol, residual_tolerance = 1e-12, 1e-10, 1e-6
+
+
+def _test_with(residuals: list[float]) -> solvers.NewtonTest:
+    test = solvers.NewtonTest(-1.0)
+    test.set_scale(_Tolerances, 1e5)  # atol 1e-5 N, equilibrium tolerance 0.1 N
+    test.residuals = list(residuals)
+    return test
+
+
+def test_newton_settles_only_below_the_equilibrium_tolerance():
+    # Quadratic convergence is never cut short: each residual is far below the best before.
+    assert not _test_with([1e3, 1e0, 1e-3]).settled(2, 1e-3, 1e-9, 1.0)
+    # A two-cycle at a kink (the punch: 4.4e-2 <-> 1.8e3 N) below the tolerance settles ...
+    cycle = [4e2, 4.37e-2, 1.8e3, 4.38e-2]
+    assert _test_with(cycle).settled(3, 4.38e-2, 1e-6, 1.0)
+    # ... above it, it does not; nor does the first iterate.
+    assert not _test_with([4e2, 0.5, 1.8e3, 0.51]).settled(3, 0.51, 1e-6, 1.0)
+    assert not _test_with([4.37e-2]).settled(0, 4.37e-2, 0.0, 1.0)
+    # An update at round-off (1e-14 |u|) with the residual under the tolerance settles.
+    assert _test_with([1e2, 3.2e-5]).settled(1, 3.2e-5, 1e-17, 3e-4)
+
+
+def test_newton_failure_is_described_in_words():
+    text = _test_with([4e2, 3.24e-5, 3.21e-5, 3.24e-5, 3.21e-5]).describe(-5, 25)
+    assert "iteration limit" in text and "stagnated at 3.21e-05 N" in text
+    assert "reason" not in text  # no bare PETSc code
+    assert "grew from" in _test_with([1.0, 5.0, 1e3]).describe(-9, 2)
+
+
+def test_stalled_damage_loop_is_detected():
+    w = solvers.STALL_WINDOW
+    slow = types.SimpleNamespace(changes=list(1e-2 * 0.97 ** np.arange(2 * w)))
+    assert not solvers.DamageFixedPoint.stalled(slow)  # contracting, if slowly
+    flat = types.SimpleNamespace(changes=[1e-2] * w + list(1e-4 * (1 + 0.5 * np.sin(
+        np.arange(w)))) + list(1e-4 * (1 + 0.5 * np.cos(np.arange(w)))))
+    assert solvers.DamageFixedPoint.stalled(flat)
+    assert not solvers.DamageFixedPoint.stalled(types.SimpleNamespace(changes=[1e-4] * w))
+
+
+def _notched_bar(extra: list[str]):
+    # The gradient notched bar, coarse, pulled to its peak (0.5 of 4e-5 m is 7.34 kN).
+    return load_scene("notched_bar", [
+        "geometry.mesh_size=0.01", "loading.value=4e-5", "loading.steps=20",
+        "solver.damage_tolerance=1e-9", "output.fields=false", "output.plots=false", *extra])
+
+
+def test_monolithic_jacobian_matches_finite_differences():
+    """The coupled Jacobian (bulk, damage tangent G, H, the eps_eq tangent N, the gradient
+    operator) against central differences of the coupled residual, in a softening state off
+    the loading front (a converged Newton iterate of a step that damages). The point law's
+    own tangents are central differences with h = 1e-6 kappa0, which bounds the agreement."""
+    scene = _notched_bar(['solver.scheme="newton"', 'solver.path="load"'])
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    found = {}
+    original = solvers.MonolithicSolver.__init__
+
+    def keep(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        found["solver"] = self
+
+    class Done(Exception):
+        pass
+
+    def check(record):
+        if record.step < 10:
+            return
+        m = found["solver"]
+        problem.set_load(record.load_factor + 0.01)
+        m.solve()
+        assert problem.largest(problem.trial.D - problem.committed.D) > 1e-3  # it softens
+        x = m.state_vector()
+        held = np.concatenate([bc.dof_indices()[0] for bc in problem.bcs])
+        rng = np.random.default_rng(1)
+        for part, size in (("u", 1e-10), ("eps_bar", 1e-10)):
+            d = x.duplicate()
+            d.set(0.0)
+            block = slice(0, m.n_u) if part == "u" else slice(m.n_u, None)
+            values = rng.standard_normal(d.array[block].size) * size
+            if part == "u":
+                values[held[held < m.n_u]] = 0.0  # the Newton update never moves them
+            d.array[block] = values
+            F = {}
+            for sign in (1, -1):
+                y = x.copy()
+                y.axpy(sign, d)
+                F[sign] = m.F.duplicate()
+                m.evaluate(y, F[sign])
+            F0 = m.F.duplicate()
+            m.evaluate(x, F0)
+            Jd = F0.duplicate()
+            m.jacobian().mult(d, Jd)
+            fd = 0.5 * (F[1].array - F[-1].array)
+            # Reduce over ranks: the norms of the global vectors.
+            err = np.sqrt(problem.comm.allreduce(np.sum((fd - Jd.array) ** 2)))
+            ref = np.sqrt(problem.comm.allreduce(np.sum(fd**2)))
+            assert err < 1e-6 * ref, part
+        raise Done
+
+    solvers.MonolithicSolver.__init__ = keep
+    try:
+        with pytest.raises(Done):
+            solvers.run_load_steps(problem, check, log=lambda line: None)
+    finally:
+        solvers.MonolithicSolver.__init__ = original
+        problem.destroy()
+
+
+def test_monolithic_lands_on_the_staggered_states(shared_tmp):
+    """Up to the peak the coupled Newton and the staggered loop solve the same equations:
+    the same force at every step to the damage tolerance, with 1 to 4 Newton iterations a
+    step against the loop's sweeps."""
+    runs = {}
+    for scheme in ("staggered", "newton"):
+        scene = _notched_bar([f'solver.scheme="{scheme}"', "loading.value=2e-5",
+                              "loading.steps=10"])
+        summary = run_scene(scene, shared_tmp / scheme, quiet=True)
+        assert summary["converged"], summary["reason"]
+        runs[scheme] = np.genfromtxt(shared_tmp / scheme / "history.csv", delimiter=",",
+                                     names=True)
+    staggered, newton = runs["staggered"], runs["newton"]
+    assert staggered["D_max"][-1] > 0.05  # damage has begun
+    np.testing.assert_allclose(newton["force"], staggered["force"], rtol=1e-8)
+    np.testing.assert_allclose(newton["D_max"], staggered["D_max"], atol=1e-7)
+    assert newton["snes_iterations"].max() <= 5
+
+
+def test_dissipation_control_follows_the_snap_back(shared_tmp, weak_bar):  # noqa: F811
+    """The weak-band bar pulled to twice its peak displacement with Newton: displacement
+    control alone jumps from the peak to the broken bar (test_control); with the default
+    solver.path = "auto" the jump is seen (it dissipates more than half the stored
+    energy), and dissipation-controlled steps follow the closed-form curve down the
+    snap-back and up again, to load factor 1. Equilibrium is met to solver.residual_tolerance
+    (1e-6 of the internal forces) where Newton settles at the kinks of the law."""
+    data = weak_bar_scene(weak_bar, None, value=2e-5, steps=20)
+    data["solver"] = {"scheme": "newton", "damage_tolerance": 1e-10}
+    summary = run_scene(scene_from_dict(data), shared_tmp / "arc", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "arc" / "history.csv", delimiter=",", names=True)
+    assert rows["load_factor"][-1] == pytest.approx(1.0)
+    U, F = closed_form(np.linspace(0.0, 2e-3, 400001))
+    distance = [np.min(np.hypot((U - u) / U.max(), (F - f) / F.max()))
+                for u, f in zip(rows["displacement"], rows["force"], strict=True)]
+    assert max(distance) < 1e-4
+    peak = int(np.argmax(rows["force"]))
+    assert rows["displacement"][peak:].min() < 0.65 * rows["displacement"][peak]
+    # Points on the softening branch, not only its two ends.
+    assert np.sum((rows["force"] > 0.1 * F.max()) & (rows["force"] < 0.9 * F.max())) >= 3
+
+
+def _elastic_punch(extra: list[str]):
+    return load_scene("punch", [
+        "materials.block.elastic=true", "materials.block.E=31e9", "materials.block.nu=0.2",
+        'model.regularisation="local"', 'solver.scheme="staggered"', "geometry.mesh_size=0.02",
+        "loading.steps=4", "output.fields=false", "output.plots=false", *extra])
+
+
+def test_loading_none_reports_the_punch_force(shared_tmp):
+    """With loading.kind = "none" the punch alone loads the block: the history's force is
+    the punch's push along its motion and the displacement its travel. The base carries it:
+    vertical equilibrium makes the base's normal force equal the punch force, so the summed
+    contact force is twice it (to the equilibrium tolerance)."""
+    summary = run_scene(_elastic_punch([]), shared_tmp / "punch", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "punch" / "history.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(rows["displacement"], 1e-3 * rows["load_factor"], rtol=1e-12)
+    assert np.all(np.diff(rows["force"]) > 0) and rows["force"][-1] > 1e5
+    np.testing.assert_allclose(rows["contact_force"], 2 * rows["force"], rtol=1e-5)
+
+
+def test_default_loading_on_a_contact_boundary_is_refused():
+    data = {"materials": {"block": {"preset": "compression"}},
+            "contact": [{"slave": "top", "obstacle": "circle", "centre": [0.5, 1.5],
+                         "radius": 0.5, "motion": [0.0, -1e-3]}]}
+    with pytest.raises(SceneError, match=r'^loading: .*kind = "none"'):
+        scene_from_dict(data)
+    data["loading"] = {"kind": "none"}
+    assert scene_from_dict(data).loading.kind == "none"
+
+
+def test_step_budget_stops_the_run(shared_tmp, capsys):
+    code = cli.main(["run", "block_tension", "--out", str(shared_tmp / "budget"), "--quiet",
+                     "--set", "geometry.mesh_size=0.5", "--set", "solver.max_steps=3",
+                     "--set", "output.plots=false"])
+    assert code == cli.EXIT_NOT_CONVERGED
+    summary = load_summary(shared_tmp / "budget")
+    assert summary["steps"] == 3
+    assert "step budget (solver.max_steps = 3)" in summary["reason"]
+
+
+def load_summary(folder):
+    import json
+
+    MPI.COMM_WORLD.barrier()
+    return json.loads((folder / "summary.json").read_text())
+
+
+def test_state_vector_round_trips():
+    """The solvers' state vectors hold u (and eps_bar) in their owned layout."""
+    scene = _notched_bar(['solver.scheme="newton"'])
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    m = solvers.MonolithicSolver(problem)
+    compat.petsc_vec(problem.u).array[:] = 1.0
+    compat.petsc_vec(problem.regularisation.field).array[:] = 2.0
+    x = m.state_vector()
+    assert np.all(x.array[: m.n_u] == 1.0) and np.all(x.array[m.n_u:] == 2.0)
+    x.destroy()
+    m.destroy()
+    problem.destroy()
+
+
+@pytest.mark.serial
+def test_parallel_monolithic_newton_gives_the_serial_history(tmp_path):
+    """The monolithic Newton on the gradient notched bar, pulled just past its peak: 2 ranks
+    give the serial path, step for step."""
+    from test_fe_damage import _run_serial_and_parallel
+
+    s, p = _run_serial_and_parallel(tmp_path, [
+        "notched_bar", "--set", 'solver.scheme="newton"', "--set", "geometry.mesh_size=0.01",
+        "--set", "loading.value=2.3e-5", "--set", "loading.steps=10",
+        "--set", "output.fields=false"])
+    assert len(s) == len(p) and s["D_max"][-1] > 0.2
+    np.testing.assert_allclose(p["load_factor"], s["load_factor"], rtol=1e-8)
+    np.testing.assert_allclose(p["force"], s["force"], rtol=1e-6)

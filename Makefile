@@ -14,7 +14,7 @@ export OMPI_MCA_rmaps_base_oversubscribe := 1
 MPIRUN := mpirun -n 2
 PYTEST := $(PY) -m pytest -q -p no:cacheprovider --color=no
 
-.PHONY: setup apt demo demos test test-serial test-mpi lint studies bench clean
+.PHONY: setup apt demo demos test test-serial test-mpi lint studies bench stability clean
 
 setup: $(VENV)/.installed
 
@@ -69,6 +69,10 @@ studies: setup
 
 bench: setup
 	$(PY) benchmarks/run.py
+
+# Where each method fails (docs/results/stability.*; about 20 minutes).
+stability: setup
+	$(PY) benchmarks/stability.py
 
 clean:
 	rm -rf results .pytest_cache

@@ -321,16 +321,8 @@ class DamageProblem:
                 w = ufl.TestFunction(self.regularisation.field.function_space)
                 grad_e += Y * self.H * w * t * self.dx(b.tag)
         self.dissipation_form = fem.form(phi)
-        self.stored_energy_form = fem.form(sum(
-            0.5 * (1 - self.D) * ufl.inner(self.effective_stress(self.u, b.params),
-                                           ufl.sym(ufl.grad(self.u))) * t * self.dx(b.tag)
-            for b in self.bodies))
         self.dissipation_gradient_forms = (fem.form(grad_u),
                                            fem.form(grad_e) if self.monolithic else None)
-
-    def stored_energy(self) -> float:
-        """``int 1/2 (1 - D) eps:C:eps t dx`` of the current state (J/m in 2D; all ranks)."""
-        return self.comm.allreduce(fem.assemble_scalar(self.stored_energy_form), op=MPI.SUM)
 
     def step_dissipation(self) -> float:
         """``phi`` of the current trial state (J/m in 2D; all ranks)."""

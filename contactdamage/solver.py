@@ -25,6 +25,7 @@ from petsc4py import PETSc
 import dolfinx.fem.petsc as fem_petsc
 
 from contactdamage import compat
+from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
 
 
@@ -62,7 +63,7 @@ STALL_WINDOW = 40
 # ARC_FRACTION of the stored energy a step). The homogeneous block's first damaging step
 # dissipates 0.12 of it; the weak-band bar's jump twelve times it.
 JUMP_FRACTION = 0.5
-ARC_FRACTION = 0.05
+ARC_FRACTION = 0.02
 
 # How closely a dissipation-controlled step meets its dissipation: the constraint only
 # parametrises the path, and near the kinks of D = max(D_n, ...) Newton meets it slowly.
@@ -90,6 +91,9 @@ class StepRecord:
     D_max: float
     wall_time_s: float
     control: float = math.nan  # the control quantity (a history column with [control] only)
+    external_work: float = math.nan  # work on the bodies by all forces on them (J, J/m in 2D)
+    stored_energy: float = math.nan
+    damage_dissipation: float = math.nan
 
 
 @dataclass
@@ -918,12 +922,13 @@ def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) ->
 
 
 def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes_its: int,
-            start: float, control: float = math.nan) -> StepRecord:
+            start: float, balance: EnergyBalance, control: float = math.nan) -> StepRecord:
     """The history row of a converged, committed step (collective)."""
     disp, force = problem.load_point()
     d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)), op=MPI.MAX)
+    work, stored, dissipated = balance.record()
     return StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                      time.perf_counter() - start, control)
+                      time.perf_counter() - start, control, work, stored, dissipated)
 
 
 def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
@@ -972,6 +977,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     solver = MonolithicSolver(problem) if problem.monolithic else DisplacementSolver(problem)
     fixed_point = None if problem.newton else DamageFixedPoint(problem, solver)
     arc = DissipationControl(problem, solver) if problem.dissipation_control else None
+    balance = EnergyBalance(problem)
     u_vec = compat.petsc_vec(problem.u)
     u_prev = u_vec.copy()        # converged displacement of the last step
     increment = u_vec.copy()     # its increment, the predictor of the next step
@@ -981,6 +987,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     stages = problem.load_stages()
     cuts_in_a_row, total_cuts, step = 0, 0, 0
     dissipated, dtau, dtau_increment, rising = 0.0, 0.0, 0.0, 0  # dissipation control
+    dtau_nominal = 0.0  # the dissipation a step was given when dissipation control began
     stored = 0.0  # elastic energy of the last converged step
     followed = False  # the last step was dissipation-controlled
     elastic_at = -1.0  # where dissipation control last found nothing to dissipate
@@ -1034,7 +1041,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 if (not controlled and arc is not None and elastic_at != lam
                         and problem.largest(problem.committed.D) > 1e-9):
                     # The peak, or a snap-back: let the dissipation drive the step instead.
-                    dtau = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
+                    dtau = dtau_nominal = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
                     log(f"  {failure}; dissipation control from here, {dtau:.4g} J/m a step")
                     continue
                 cuts_in_a_row += 1
@@ -1061,7 +1068,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 # a jump across a snap-back to a far branch, not a step along the path.
                 _restore(problem, u_prev)
                 problem.set_load(lam)
-                dtau = ARC_FRACTION * stored
+                dtau = dtau_nominal = ARC_FRACTION * stored
                 log(f"  the step to load factor {target:.6g} dissipated {step_dissipation:.4g} "
                     f"J/m of the {stored:.4g} stored: dissipation control from here, "
                     f"{dtau:.4g} J/m a step")
@@ -1081,14 +1088,13 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 # Loading again, with little damage: the load factor takes over again.
                 rising = rising + 1 if lam_increment >= 0.5 * nominal else 0
                 if snes_its <= s.growth_iterations:
-                    dtau *= 2
+                    dtau = min(2 * dtau, dtau_nominal)  # grows back after cuts only
                 if rising >= 2:
                     dtau, dlam = 0.0, min(nominal, lam_increment)
             elif iterations <= s.growth_iterations:
                 dlam = min(nominal, 2 * dlam)
-            if arc is not None:
-                stored = problem.stored_energy()
-            record = _record(problem, step, lam, iterations, snes_its, start)
+            record = _record(problem, step, lam, iterations, snes_its, start, balance)
+            stored = balance.stored
             result.history.append(record)
             log(f"step {step:4d}  load {lam:8.5f}  stag {iterations:3d}  snes {snes_its:3d}  "
                 f"D_max {record.D_max:.4f}  F {record.force:.5e} N  "
@@ -1100,6 +1106,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             fixed_point.destroy()
         if arc is not None:
             arc.destroy()
+        balance.destroy()
         solver.destroy()
         u_prev.destroy()
         increment.destroy()
@@ -1125,6 +1132,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
     solver = DisplacementSolver(problem)
     controlled = ControlledSolver(problem, solver)
     fixed_point = DamageFixedPoint(problem, controlled)
+    balance = EnergyBalance(problem)
     u_vec = compat.petsc_vec(problem.u)
     u_prev = u_vec.copy()
     increment = u_vec.copy()
@@ -1179,7 +1187,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             cuts_in_a_row = 0
             if iterations <= s.growth_iterations:
                 dc = min(nominal, 2 * dc)
-            record = _record(problem, step, lam, iterations, snes_its, start,
+            record = _record(problem, step, lam, iterations, snes_its, start, balance,
                              sign * c if incremental else controlled.measure())
             force = record.force
             result.history.append(record)
@@ -1203,6 +1211,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
     finally:
         result.cuts = total_cuts
         fixed_point.destroy()
+        balance.destroy()
         solver.destroy()
         u_prev.destroy()
         increment.destroy()

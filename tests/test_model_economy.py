@@ -68,9 +68,9 @@ def test_form_counts(built):
     the gradient model adds its two; friction adds its sensor forms only when mu > 0."""
     forms = {label: inv["forms"] for label, (_, _, inv) in built.items()}
     assert forms["block_compression"] == 3
-    # Newton with solver.path = "auto" adds the step dissipation, its gradient and the
-    # stored energy (dissipation control and its jump test).
-    assert forms["block_compression/newton"] == 3 + 3
+    # Newton with solver.path = "auto" adds the step dissipation and its gradient
+    # (dissipation control).
+    assert forms["block_compression/newton"] == 3 + 2
     assert forms["notched_bar/local"] == 3
     assert forms["notched_bar/integral"] == 3  # a sparse matrix, no form
     assert forms["notched_bar"] == 5

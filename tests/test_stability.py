@@ -175,6 +175,37 @@ def test_dissipation_control_follows_the_snap_back(shared_tmp, weak_bar):  # noq
     assert rows["displacement"][peak:].min() < 0.65 * rows["displacement"][peak]
     # Points on the softening branch, not only its two ends.
     assert np.sum((rows["force"] > 0.1 * F.max()) & (rows["force"] < 0.9 * F.max())) >= 3
+    # The path keeps the energy balance (measured 0.4 % at 2 % of the stored energy a
+    # step); the jump of displacement control breaks it (measured 450 %).
+    assert balance_error(rows) < 1e-2
+    jump = scene_from_dict(weak_bar_scene(weak_bar, None, value=2e-5, steps=20))
+    run_scene(jump, shared_tmp / "jump", quiet=True)
+    rows = np.genfromtxt(shared_tmp / "jump" / "history.csv", delimiter=",", names=True)
+    assert balance_error(rows) > 1.0
+
+
+def balance_error(rows) -> float:
+    """Largest |W - Psi - Phi_d| / W over the steps of a history."""
+    W, Psi, Phi = rows["external_work"], rows["stored_energy"], rows["damage_dissipation"]
+    return float(np.max(np.abs(W - Psi - Phi) / np.abs(W)))
+
+
+def test_energy_balance_converges_with_the_step(shared_tmp):
+    """The homogeneous block in compression past its peak: the trapezoidal balance
+    W = Psi + Phi_d holds to 1 % and its error falls as the step squared (measured 3.6e-3
+    with 20 steps, 9.0e-4 with 40)."""
+    errors = []
+    for steps in (20, 40):
+        scene = load_scene("block_compression", [
+            "geometry.mesh_size=0.25", f"loading.steps={steps}", "output.fields=false",
+            "output.plots=false"])
+        run_scene(scene, shared_tmp / f"b{steps}", quiet=True)
+        rows = np.genfromtxt(shared_tmp / f"b{steps}" / "history.csv", delimiter=",",
+                             names=True)
+        assert rows["damage_dissipation"][-1] > 0.3 * rows["external_work"][-1]  # softened
+        errors.append(balance_error(rows))
+    assert errors[0] < 1e-2
+    assert errors[1] < 0.35 * errors[0]
 
 
 def _elastic_punch(extra: list[str]):

@@ -1,0 +1,194 @@
+"""The stability map: where each method fails, and which one passes there (``make stability``).
+
+Every cell is one run of a built-in scene with a few overrides, bounded by
+``solver.max_wall_time``; it records whether the run reached its end, how far it got (the
+final load factor), its steps, cuts, Newton and staggered iterations, its wall time and, if
+it stopped, why. On Hertz the contact half-width and peak pressure are compared with the
+closed form. Writes ``docs/results/stability.{csv,md,png}``.
+
+    python benchmarks/stability.py            # the whole map (about 20 minutes)
+    python benchmarks/stability.py --only hertz
+"""
+
+import argparse
+import csv
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpi4py import MPI
+
+from contactdamage import hertz
+from contactdamage.geometry import build_mesh
+from contactdamage.problem import DamageProblem
+from contactdamage.scene import load_scene
+from contactdamage.solver import run_load_steps
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
+COLUMNS = ["study", "scene", "method", "converged", "load_factor", "steps", "cuts",
+           "newton_iterations", "staggered_iterations", "time_s", "error_a", "error_p0",
+           "reason"]
+
+
+def run(study: str, scene_name: str, method: str, overrides: list[str], wall: float,
+        measure=None) -> dict:
+    """One cell of the map: run the scene, return its row."""
+    scene = load_scene(scene_name, [*overrides, f"solver.max_wall_time={wall}",
+                                    "output.fields=false", "output.plots=false"])
+    start = time.perf_counter()
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=scene.dim))
+    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    history = result.history
+    row = {"study": study, "scene": scene_name, "method": method,
+           "converged": result.converged,
+           "load_factor": history[-1].load_factor if history else 0.0,
+           "steps": len(history), "cuts": result.cuts,
+           "newton_iterations": sum(r.snes_iterations for r in history),
+           "staggered_iterations": sum(r.staggered_iterations for r in history),
+           "time_s": time.perf_counter() - start, "error_a": "", "error_p0": "",
+           "reason": "" if result.converged else result.reason}
+    if measure is not None and result.converged:
+        row.update(measure(scene, problem))
+    problem.destroy()
+    return row
+
+
+def hertz_errors(scene, problem) -> dict:
+    """Relative errors of the fitted half-width and peak pressure against Hertz."""
+    R, body = scene.geometry.radius, scene.materials["cylinder"]
+    a, p0 = hertz.closed_form(2 * R * scene.loading.value, R, body.E, body.nu)
+    nodes = problem.contact.nodal()
+    comm = problem.comm
+    x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
+    p = np.concatenate(comm.allgather(nodes["pressure"]))
+    a_fit, p0_fit = hertz.fit(x, p)
+    return {"error_a": a_fit / a - 1, "error_p0": p0_fit / p0 - 1}
+
+
+def hertz_cells() -> list[tuple]:
+    cells = [("hertz", "hertz", f"penalty gamma={g:g}",
+              ['contact.0.method="penalty"', f"contact.0.gamma={g}"], 120, hertz_errors)
+             for g in (1, 10, 100, 1e3, 1e4, 1e5)]
+    cells += [("hertz", "hertz", f"nitsche theta={t} gamma0={g:g}",
+               ['contact.0.method="nitsche"', f"contact.0.theta={t}", f"contact.0.gamma={g}"],
+               120, hertz_errors)
+              for t in (1, 0, -1) for g in (1, 10, 100, 1000)]
+    return cells
+
+
+def friction_cells() -> list[tuple]:
+    return [("friction", "eccentric_blocks", f"{model} mu={mu:g}",
+             [f'model.regularisation="{model}"', f"contact.0.friction={mu}",
+              f"contact.1.friction={mu}"], 120, None)
+            for model in ("local", "gradient") for mu in (0.02, 0.1, 0.3, 0.5, 1.0)]
+
+
+SCHEMES = {
+    "staggered plain": ['solver.damage_acceleration="none"'],
+    "staggered Anderson": [],
+    "newton, load control": ['solver.scheme="newton"', 'solver.path="load"'],
+    "newton, dissipation control": ['solver.scheme="newton"'],
+}
+
+
+def scheme_cells() -> list[tuple]:
+    cells = []
+    for steps in (10, 40):
+        for label, extra in SCHEMES.items():
+            cells.append(("notched bar", "notched_bar", f"{label}, {steps} steps",
+                          ["geometry.mesh_size=0.01", "loading.value=4e-5",
+                           f"loading.steps={steps}", *extra], 120, None))
+    for model in ("local", "gradient"):
+        for label, extra in SCHEMES.items():
+            if model == "local" or label != "staggered plain":
+                cells.append(("punch", "punch", f"{model}, {label}",
+                              [f'model.regularisation="{model}"', "geometry.mesh_size=0.01",
+                               'solver.scheme="staggered"', *extra], 150, None))
+    for label in ("staggered Anderson", "newton, dissipation control"):
+        cells.append(("brazilian", "brazilian", f"gradient, {label}",
+                      ['model.regularisation="gradient"', "geometry.mesh_size=0.008",
+                       "geometry.fine_size=5e-4", "loading.steps=15", *SCHEMES[label]],
+                      150, None))
+    cells += [("regularisation", "notched_bar", f"{model}, staggered Anderson",
+               [f'model.regularisation="{model}"', "geometry.mesh_size=0.01",
+                "loading.value=4e-5", "loading.steps=20"], 120, None)
+              for model in ("local", "gradient", "integral")]
+    return cells
+
+
+STUDIES = {"hertz": hertz_cells, "friction": friction_cells, "schemes": scheme_cells}
+
+
+def markdown(rows: list[dict]) -> str:
+    lines = ["# Stability map", "",
+             "Made by `make stability` (`benchmarks/stability.py`): one run per cell, each",
+             "bounded by `solver.max_wall_time`. `λ` is how far the run got (1: the end).",
+             "Hertz errors are those of the fitted half-width and peak pressure.", ""]
+    for study in dict.fromkeys(r["study"] for r in rows):
+        lines += [f"## {study}", "",
+                  "| scene | method | end reached | λ | steps | cuts | Newton its | "
+                  "staggered its | time (s) | error a | error p0 | why it stopped |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in (r for r in rows if r["study"] == study):
+            err = [f"{100 * r[k]:+.3f} %" if r[k] != "" else "" for k in ("error_a", "error_p0")]
+            reason = r["reason"][:160] + ("…" if len(r["reason"]) > 160 else "")
+            lines.append(f"| {r['scene']} | {r['method']} | {'yes' if r['converged'] else 'no'} "
+                         f"| {r['load_factor']:.3f} | {r['steps']} | {r['cuts']} | "
+                         f"{r['newton_iterations']} | {r['staggered_iterations']} | "
+                         f"{r['time_s']:.1f} | {err[0]} | {err[1]} | {reason} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def chart(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    hertz_rows = [r for r in rows if r["study"] == "hertz" and r["error_a"] != ""]
+    if not hertz_rows:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    families = dict.fromkeys(r["method"].rsplit(" gamma", 1)[0] for r in hertz_rows)
+    for family in families:
+        own = [r for r in hertz_rows if r["method"].rsplit(" gamma", 1)[0] == family]
+        gammas = [float(r["method"].rsplit("=", 1)[1]) for r in own]
+        axes[0].loglog(gammas, [abs(r["error_p0"]) for r in own], "o-", label=family)
+        axes[1].semilogx(gammas, [r["newton_iterations"] for r in own], "o-", label=family)
+    axes[0].set(xlabel="γ (penalty) or γ0 (Nitsche)", ylabel="|error of p0|",
+                title="Hertz: accuracy")
+    axes[1].set(xlabel="γ (penalty) or γ0 (Nitsche)", ylabel="Newton iterations (4 steps)",
+                title="Hertz: cost")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=sorted(STUDIES), action="append",
+                        help="run only these studies (default: all)")
+    args = parser.parse_args()
+    rows = []
+    for name in args.only or STUDIES:
+        for study, scene, method, overrides, wall, measure in STUDIES[name]():
+            row = run(study, scene, method, overrides, wall, measure)
+            rows.append(row)
+            if MPI.COMM_WORLD.rank == 0:
+                print(f"{study:14s} {method:40s} {'ok ' if row['converged'] else 'NO '}"
+                      f" λ {row['load_factor']:.3f} {row['time_s']:6.1f} s", flush=True)
+    if MPI.COMM_WORLD.rank == 0:
+        OUT.mkdir(parents=True, exist_ok=True)
+        with open(OUT / "stability.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS)
+            writer.writeheader()
+            writer.writerows(rows)
+        (OUT / "stability.md").write_text(markdown(rows) + "\n")
+        chart(rows, OUT / "stability.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -27,8 +27,8 @@ from contactdamage.solver import run_load_steps
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
 COLUMNS = ["study", "scene", "method", "converged", "load_factor", "steps", "cuts",
-           "newton_iterations", "staggered_iterations", "time_s", "error_a", "error_p0",
-           "reason"]
+           "newton_iterations", "staggered_iterations", "time_s", "balance_error", "error_a",
+           "error_p0", "reason"]
 
 
 def run(study: str, scene_name: str, method: str, overrides: list[str], wall: float,
@@ -46,12 +46,20 @@ def run(study: str, scene_name: str, method: str, overrides: list[str], wall: fl
            "steps": len(history), "cuts": result.cuts,
            "newton_iterations": sum(r.snes_iterations for r in history),
            "staggered_iterations": sum(r.staggered_iterations for r in history),
-           "time_s": time.perf_counter() - start, "error_a": "", "error_p0": "",
+           "time_s": time.perf_counter() - start, "balance_error": _balance_error(history),
+           "error_a": "", "error_p0": "",
            "reason": "" if result.converged else result.reason}
     if measure is not None and result.converged:
         row.update(measure(scene, problem))
     problem.destroy()
     return row
+
+
+def _balance_error(history) -> float:
+    """Largest |W - Psi - Phi_d| / W over the steps: small on a path, O(1) after a jump."""
+    errors = [abs(r.external_work - r.stored_energy - r.damage_dissipation) / abs(r.external_work)
+              for r in history if r.external_work != 0]
+    return max(errors, default=0.0)
 
 
 def hertz_errors(scene, problem) -> dict:
@@ -124,19 +132,23 @@ def markdown(rows: list[dict]) -> str:
     lines = ["# Stability map", "",
              "Made by `make stability` (`benchmarks/stability.py`): one run per cell, each",
              "bounded by `solver.max_wall_time`. `λ` is how far the run got (1: the end).",
-             "Hertz errors are those of the fitted half-width and peak pressure.", ""]
+             "`balance` is the largest relative error of the energy balance W = Ψ + Φ_d",
+             "over the steps: small along a path, O(1) where a step jumped across a",
+             "snap-back (a run can reach λ = 1 that way). Hertz errors are those of the",
+             "fitted half-width and peak pressure.", ""]
     for study in dict.fromkeys(r["study"] for r in rows):
         lines += [f"## {study}", "",
                   "| scene | method | end reached | λ | steps | cuts | Newton its | "
-                  "staggered its | time (s) | error a | error p0 | why it stopped |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "staggered its | time (s) | balance | error a | error p0 | why it stopped |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in (r for r in rows if r["study"] == study):
             err = [f"{100 * r[k]:+.3f} %" if r[k] != "" else "" for k in ("error_a", "error_p0")]
             reason = r["reason"][:160] + ("…" if len(r["reason"]) > 160 else "")
             lines.append(f"| {r['scene']} | {r['method']} | {'yes' if r['converged'] else 'no'} "
                          f"| {r['load_factor']:.3f} | {r['steps']} | {r['cuts']} | "
                          f"{r['newton_iterations']} | {r['staggered_iterations']} | "
-                         f"{r['time_s']:.1f} | {err[0]} | {err[1]} | {reason} |")
+                         f"{r['time_s']:.1f} | {r['balance_error']:.1e} | {err[0]} | {err[1]} "
+                         f"| {reason} |")
         lines.append("")
     return "\n".join(lines)
 

@@ -37,7 +37,7 @@ demo: setup
 # Every demo, refreshing the tables and figures under docs/results/ (tens of minutes).
 demos: setup
 	$(PY) demos/block_compression.py --out results
-	$(PY) demos/friction_sweep.py --out results/friction_sweep
+	$(PY) demos/friction_sweep.py --out results/friction_sweep --table docs/results
 	$(PY) demos/brazilian.py --out results/brazilian
 	$(PY) demos/mindlin.py --fine-size 2.5e-4 --table docs/results/mindlin
 	$(PY) demos/mindlin.py --rigid --frictionless-normal-stage --approach 4.5e-4 --shift 1.7e-4 \

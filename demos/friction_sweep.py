@@ -36,9 +36,11 @@ parser.add_argument("--models", nargs="+", default=["local", "gradient"],
 parser.add_argument("--mesh-size", type=float, help="element size (m; the scene's 0.025)")
 parser.add_argument("--quick", action="store_true", help="mesh size 0.05 m, 5 steps")
 parser.add_argument("--out", type=Path, default=Path("results/friction_sweep"))
-parser.add_argument("--table", type=Path, default=Path("docs/results"),
-                    help="folder of friction_sweep.{csv,md,png}")
+parser.add_argument("--table", type=Path,
+                    help="folder of friction_sweep.{csv,md,png} (default: --out; make demos "
+                         "gives docs/results)")
 args = parser.parse_args()
+args.table = args.table or args.out
 comm = MPI.COMM_WORLD
 
 overrides = []

@@ -29,8 +29,9 @@ from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
 
 
-def _set_from_options(snes: PETSc.SNES, prefix: str, defaults: dict) -> None:
-    """Configure ``snes`` from ``defaults``, letting PETSc options given by the user win.
+def _set_from_options(snes: PETSc.SNES | PETSc.KSP, prefix: str, defaults: dict) -> None:
+    """Configure ``snes`` (or a KSP) from ``defaults``, letting PETSc options given by the
+    user win.
 
     The defaults are put in the options database only for the call and removed after, so
     that one run's choices never leak into the next solver created in the same process.
@@ -76,6 +77,10 @@ class StepFailure(RuntimeError):
 
 class NothingToDissipate(StepFailure):
     """A dissipation-controlled step found nothing left to damage: load control must go on."""
+
+
+class Overshoot(StepFailure):
+    """A dissipation-controlled step went past load factor 1: load control finishes."""
 
 
 @dataclass
@@ -569,14 +574,7 @@ class DissipationControl:
         x.destroy()
         self.ksp = PETSc.KSP().create(problem.comm)
         self.ksp.setOptionsPrefix(prefix)
-        opts = PETSc.Options()
-        defaults = _linear_solver_options(s.linear_solver)
-        added = [k for k in defaults if not opts.hasName(prefix + k)]
-        for k in added:
-            opts[prefix + k] = defaults[k]
-        self.ksp.setFromOptions()
-        for k in added:
-            opts.delValue(prefix + k)
+        _set_from_options(self.ksp, prefix, _linear_solver_options(s.linear_solver))
         self.test = NewtonTest(-1.0)
         self.residuals: list[tuple[float, float]] = []
 
@@ -1024,13 +1022,13 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     target, snes_its = arc.solve(target, dtau)
                     iterations = 1
                     if target > 1.0:  # past the end: finish the last stretch under load control
-                        raise StepFailure("the dissipation-controlled step overshot load factor 1")
+                        raise Overshoot("the dissipation-controlled step overshot load factor 1")
                 else:
                     iterations, snes_its = staggered_step(problem, solver, fixed_point)
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)
-                if controlled and "overshot" in str(failure):
+                if isinstance(failure, Overshoot):
                     dtau, dlam = 0.0, 1.0 - lam
                     log("  dissipation control overshot the end: load control for the last step")
                     continue

@@ -35,6 +35,10 @@ import numpy as np
 
 STRAIN_STATES = ("3d", "plane_strain", "plane_stress")
 
+# CyclingPoints: the flips between "damage grows" and "damage held" within one step after
+# which a point's damage is held.
+CYCLING_FLIPS = 4
+
 
 class MazarsRangeWarning(UserWarning):
     """A Mazars parameter lies outside the range quoted for concrete in the thesis."""
@@ -259,8 +263,12 @@ def weights(eps3: np.ndarray, params: MazarsParameters) -> tuple[np.ndarray, np.
         params: Material constants (E, nu).
 
     Returns:
-        ``(alpha_t, alpha_c)``, each (N,). Both are 0 where ``eps_eq == 0`` (no extension,
-        damage cannot grow there); ``alpha_t + alpha_c = 1`` wherever ``eps_eq > 0``.
+        ``(alpha_t, alpha_c)``, each (N,), with ``alpha_t + alpha_c = 1``. Without
+        extension (``eps_eq == 0``) the weights take their limit ``alpha_t = 0``,
+        ``alpha_c = 1``: a principal strain that just turns positive next to compressive
+        ones leaves every effective principal stress negative. Any other value there makes
+        ``D`` jump where a nonlocal driving strain has grown at a point in compression
+        (under a punch, below a Brazilian platen), which Newton cannot converge across.
     """
     E, nu = params.E, params.nu
     lam, mu = params.lame_lambda, params.lame_mu
@@ -278,11 +286,11 @@ def weights(eps3: np.ndarray, params: MazarsParameters) -> tuple[np.ndarray, np.
     has_ext = np.sum(h_e * h_e, axis=1) > 0.0  # eps_eq > 0
     ok = has_ext & (total > 0.0)
     safe = np.where(ok, total, 1.0)
-    alpha_t = np.where(ok, np.clip(num_t / safe, 0.0, 1.0), 0.0)
-    alpha_c = np.where(ok, np.clip(num_c / safe, 0.0, 1.0), 0.0)
     # total <= 0 with eps_eq > 0 only happens when the positive principal strains are at
-    # rounding level next to large negative ones: a compressive state, hence alpha_c = 1.
-    alpha_c = np.where(has_ext & ~ok, 1.0, alpha_c)
+    # rounding level next to large negative ones; without extension at all the state is
+    # compressive too: alpha_c = 1 in both, the limit from the side of extension.
+    alpha_t = np.where(ok, np.clip(num_t / safe, 0.0, 1.0), 0.0)
+    alpha_c = np.where(ok, np.clip(num_c / safe, 0.0, 1.0), 1.0)
     return alpha_t, alpha_c
 
 
@@ -394,6 +402,101 @@ def update(
         D_t=np.maximum(committed.D_t, D_t),
         D_c=np.maximum(committed.D_c, D_c),
     )
+
+
+class CyclingPoints:
+    """Holds the damage of the points a Newton solve keeps flipping across a kink.
+
+    ``D = max(D_n, f(ε))`` has a kink where ``f`` meets ``D_n``; when the solution puts a
+    point there (neutral loading), full Newton updates carry it across and back, so that
+    the residual cycles between a few values forever (the punch, the block on a
+    frictional base: docs/stability.md). A point that has changed between "damage grows"
+    and "damage held" :data:`CYCLING_FLIPS` times within one step is held: its D is
+    fixed at the value it had then (with a zero tangent), which makes the residual smooth
+    in it, and Newton converges. The held values are then moved towards what the point law
+    gives at the converged state (:meth:`settle`, a bisection once bracketed) and Newton
+    runs again, until they agree: a scalar root search per held point around Newton on
+    the rest. A held point whose law
+    moves more than ``tolerance`` away from its held value during Newton is released.
+
+    Args:
+        n: Number of points.
+        tolerance: The largest gap between a held value and the point law before the point
+            is released (``solver.kink_tolerance``; 0 holds nothing).
+        cap: The largest damage at each point (``D_max``); 1 by default.
+    """
+
+    def __init__(self, n: int, tolerance: float, cap: np.ndarray | None = None):
+        self.tolerance = tolerance
+        self.cap = np.ones(n) if cap is None else np.asarray(cap, dtype=float)
+        self._floor = np.zeros(n)  # the committed damage, at the last hold()
+        self.flips = np.zeros(n, dtype=np.int64)
+        self.held = np.zeros(n, dtype=bool)
+        self.value = np.zeros(n)  # the damage a held point is held at
+        self.free = np.zeros(n)  # what the point law gave at the last hold()
+        # Per held point: the previous held value and its gap to the law (for the secant),
+        # and held values whose gap was positive and negative (a bracket of the root).
+        self.previous = np.full((2, n), np.nan)
+        self.bracket = np.full((2, n), np.nan)
+        self._grows: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """A new step: no flips counted, no point held."""
+        self.flips[:] = 0
+        self.held[:] = False
+        self._grows = None
+
+    def gap(self) -> float:
+        """The largest gap between a held value and the point law, at the last hold()."""
+        held = self.held
+        return float(np.max(np.abs(self.free[held] - self.value[held]), initial=0.0))
+
+    def hold(self, trial: MazarsState, committed: MazarsState) -> np.ndarray:
+        """Count the flips of ``trial``, hold the cycling points and write their held
+        damage into ``trial.D`` (in place). Returns the held mask."""
+        self.free[:] = trial.D
+        self._floor = committed.D
+        grows = trial.D > committed.D  # update() never lowers D
+        if self._grows is not None:
+            self.flips += grows != self._grows
+        self._grows = grows
+        released = self.held & (np.abs(trial.D - self.value) > self.tolerance)
+        self.flips[released] = 0
+        self.held &= ~released
+        if self.tolerance > 0:
+            new = ~self.held & (self.flips >= CYCLING_FLIPS)
+            self.value[new] = trial.D[new]
+            self.previous[:, new] = np.nan
+            self.bracket[:, new] = np.nan
+            self.held |= new
+        held = self.held
+        trial.D[held] = self.value[held]
+        return held
+
+    def settle(self) -> None:
+        """After a solve, move each held value towards a root of its gap to the law.
+
+        Per held point the gap g(v) = law - v is a scalar function of its held value v
+        (through the solve). The first move is the fixed point v + g, then secant steps on
+        g, kept inside the bracket that values of opposite gaps give (bisection when a
+        secant step leaves it): the fixed point alone oscillates or runs away at a
+        softening point, just as Newton did.
+        """
+        held = np.flatnonzero(self.held)
+        v, g = self.value[held], self.free[held] - self.value[held]
+        v0, g0 = self.previous[:, held]
+        self.previous[:, held] = v, g
+        pos, neg = self.bracket[:, held]
+        pos, neg = np.where(g > 0, v, pos), np.where(g < 0, v, neg)
+        self.bracket[:, held] = pos, neg
+        slope = np.divide(g - g0, v - v0, out=np.zeros_like(g), where=(v != v0) & ~np.isnan(v0))
+        step = np.divide(-g, slope, out=g.copy(), where=slope != 0)
+        new = v + step
+        bracketed = ~np.isnan(pos) & ~np.isnan(neg)
+        low, high = np.fmin(pos, neg), np.fmax(pos, neg)
+        outside = bracketed & ((new <= low) | (new >= high))
+        new[outside] = 0.5 * (low[outside] + high[outside])
+        self.value[held] = np.clip(new, self._floor[held], self.cap[held])
 
 
 def elastic_stress(eps3: np.ndarray, params: MazarsParameters) -> np.ndarray:

@@ -114,6 +114,8 @@ class DamageProblem:
         if self.newton:
             tensor_space = compat.quadrature_tensor_space(msh, self.qdeg, (self.gdim, self.gdim))
             self.G = fem.Function(tensor_space)
+            self.cycling = mazars.CyclingPoints(num_points, scene.solver.kink_tolerance,
+                                                self.D_cap)
         if self.monolithic:
             self._e_committed = np.zeros_like(self.regularisation.field.x.array)
             self.H = fem.Function(self.Q)
@@ -434,6 +436,10 @@ class DamageProblem:
                 tangent[b.points] = mazars.damage_tangent(eps[b.points], committed, b.params,
                                                           self.hypothesis)
         if self.newton:
+            held = self.cycling.hold(self.trial, self.committed)
+            tangent[held] = 0.0
+            if self.monolithic:
+                slope[held] = 0.0
             self.G.x.array[:] = tangent.ravel()
         if self.monolithic:
             self.H.x.array[:] = slope
@@ -441,6 +447,25 @@ class DamageProblem:
         self.D.x.array[:] = self.trial.D
         local = float(np.max(np.abs(self.trial.D - previous), initial=0.0))
         return self.comm.allreduce(local, op=MPI.MAX)
+
+    def begin_step(self) -> None:
+        """A step starts: no point is held at a kink of the damage law yet."""
+        if self.newton:
+            self.cycling.reset()
+
+    def held_points(self) -> tuple[int, float]:
+        """The points held at a kink of the damage law (all ranks, owned points), and the
+        largest gap between a held damage and the point law (see
+        :class:`mazars.CyclingPoints`), at the last damage update."""
+        if not self.newton:
+            return 0, 0.0
+        owned = self.mesh.topology.index_map(self.mesh.topology.dim).size_local * self.nq
+        count = self.comm.allreduce(int(self.cycling.held[:owned].sum()), op=MPI.SUM)
+        return count, self.comm.allreduce(self.cycling.gap(), op=MPI.MAX)
+
+    def settle_held_points(self) -> None:
+        """After a converged solve: hold the held points at what their law gives there."""
+        self.cycling.settle()
 
     def driving_strain(self) -> np.ndarray:
         """The strain that drives damage: eps_eq itself, or its nonlocal average."""

@@ -142,6 +142,7 @@ class Solver:
     path: str = "auto"
     max_steps: int = 2000
     max_wall_time: float = 0.0
+    kink_tolerance: float = 5e-2
 
 
 @dataclass(frozen=True)
@@ -505,6 +506,9 @@ def _check_solver(s: Solver) -> None:
     _one_of("solver.path", s.path, ("auto", "load"))
     if s.max_steps < 1:
         raise SceneError("solver.max_steps", f"must be >= 1, got {s.max_steps}")
+    if not 0 <= s.kink_tolerance < 1:
+        raise SceneError("solver.kink_tolerance", f"must be in [0, 1) (a damage), got "
+                                                  f"{s.kink_tolerance}")
     if not s.max_wall_time >= 0:
         raise SceneError("solver.max_wall_time", f"must be >= 0 (s; 0: no limit), got "
                                                  f"{s.max_wall_time}")

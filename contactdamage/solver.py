@@ -70,6 +70,18 @@ ARC_FRACTION = 0.02
 # parametrises the path, and near the kinks of D = max(D_n, ...) Newton meets it slowly.
 DISSIPATION_TOLERANCE = 1e-2
 
+# The bordered Newton of a dissipation-controlled step halves an update at most this many
+# times while the update raises the residual: across a kink of the damage law (a point
+# between loading and unloading) full updates jump from one side to the other and back.
+BACKTRACKS = 4
+
+
+# The points Newton holds at a kink of the damage law (mazars.CyclingPoints) have their
+# held damage brought to their law and the step solved again, up to this many times,
+# until the two agree to HOLD_TOLERANCE.
+HOLD_SWEEPS = 20
+HOLD_TOLERANCE = 1e-3
+
 
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
@@ -99,6 +111,8 @@ class StepRecord:
     external_work: float = math.nan  # work on the bodies by all forces on them (J, J/m in 2D)
     stored_energy: float = math.nan
     damage_dissipation: float = math.nan
+    held_points: int = 0  # points held at a kink of the damage law (mazars.CyclingPoints)
+    held_gap: float = 0.0  # the largest gap between a held damage and its law
 
 
 @dataclass
@@ -559,6 +573,11 @@ class DissipationControl:
     peak ``lam`` falls where the structure snaps back, which load or displacement control
     cannot follow.
 
+    An update that raises the residual is halved (up to :data:`BACKTRACKS` times, keeping
+    the best trial): where the solution puts a point at a kink of the damage law, between
+    loading and unloading, full updates jump across it and back in a cycle that never
+    ends (docs/stability.md); damped ones close in on it.
+
     Args:
         problem: A problem with a Newton scheme (``problem.newton``).
         solver: Its :class:`DisplacementSolver` or :class:`MonolithicSolver`.
@@ -591,16 +610,24 @@ class DissipationControl:
         s = p.scene.solver
         self.test.set_scale(s, solver.internal_force_norm())
         x = solver.state_vector()
+        dx = x.duplicate()
         h = 1e-6 / p.scene.loading.steps
         step_norm = np.inf
         self.residuals = []
         self.test.residuals = []
+
+        def merit(fnorm: float, gap: float) -> float:
+            # Both residuals in units of their tolerances.
+            return math.hypot(fnorm / self.test.loose, gap / (DISSIPATION_TOLERANCE * dtau))
+
+        def evaluate(load: float) -> tuple[float, float]:
+            p.set_load(load)
+            solver.evaluate(x, self.F)
+            return self.F.norm(), p.step_dissipation() - dtau
+
         try:
+            fnorm, gap = evaluate(lam)
             for it in range(self.max_it + 1):
-                p.set_load(lam)
-                solver.evaluate(x, self.F)
-                fnorm = self.F.norm()
-                gap = p.step_dissipation() - dtau
                 self.residuals.append((fnorm, gap))
                 if not math.isfinite(fnorm) or not math.isfinite(gap):
                     break
@@ -627,13 +654,30 @@ class DissipationControl:
                 if slope == 0 or not math.isfinite(slope):
                     break
                 dlam = (gap - self.c.dot(self.a)) / slope
-                x.axpy(-1.0, self.a)
-                x.axpy(-dlam, self.b)
-                step_norm = math.hypot(self.a.norm(), dlam * self.b.norm())
-                lam += dlam
+                dx.set(0.0)
+                dx.axpy(-1.0, self.a)
+                dx.axpy(-dlam, self.b)
+                before = merit(fnorm, gap)
+                t, best = 1.0, (np.inf, 1.0)
+                for trial in range(BACKTRACKS + 1):
+                    x.axpy(t, dx)
+                    fnorm, gap = evaluate(lam + t * dlam)
+                    m = merit(fnorm, gap) if math.isfinite(fnorm + gap) else np.inf
+                    if m < before or trial == BACKTRACKS:
+                        break
+                    best = min(best, (m, t))
+                    x.axpy(-t, dx)
+                    t /= 2
+                if m >= before and best[0] < m:  # none lowered it: the best trial
+                    x.axpy(best[1] - t, dx)
+                    t = best[1]
+                    fnorm, gap = evaluate(lam + t * dlam)
+                lam += t * dlam
+                step_norm = t * math.hypot(dx.norm(), dlam * self.b.norm())
         finally:
             p.set_load(lam)
             x.destroy()
+            dx.destroy()
         fnorm, gap = self.residuals[-1]
         raise StepFailure(f"dissipation-controlled Newton failed after {len(self.residuals) - 1} "
                           f"iterations: residual {fnorm:.2e} N (tolerance {self.test.atol:.2e} "
@@ -897,10 +941,33 @@ def staggered_step(problem: DamageProblem,
     return iterations, snes_total
 
 
+def _hold_sweeps(problem: DamageProblem):
+    """Yield while a step's solution holds points at a kink away from their damage law
+    (more than :data:`HOLD_TOLERANCE`), after moving their held damage to it: the caller
+    solves the step again at each yield.
+
+    Raises:
+        StepFailure: They still disagree after :data:`HOLD_SWEEPS` solves (the step is cut
+            or handed to dissipation control, as any failed step).
+    """
+    for _ in range(HOLD_SWEEPS):
+        count, gap = problem.held_points()
+        if count == 0 or gap <= HOLD_TOLERANCE:
+            return
+        problem.settle_held_points()
+        yield
+    count, gap = problem.held_points()
+    if count and gap > HOLD_TOLERANCE:
+        raise StepFailure(f"{count} points held at a kink of the damage law were still "
+                          f"{gap:.1e} from their law after {HOLD_SWEEPS} solves")
+
+
 def _snap_back_hint(history: list[StepRecord]) -> str:
     """A hint for a failure past the peak load, where a snap-back is the likely cause."""
     forces = [abs(r.force) for r in history]
-    if len(forces) < 2 or forces[-1] >= 0.98 * max(forces):
+    # Past the peak: the force fell over the last two steps, by more than rounding.
+    if len(forces) < 3 or not forces[-1] < forces[-2] < forces[-3] \
+            or forces[-1] >= 0.995 * max(forces):
         return ""
     return (f"; the force had fallen to {100 * forces[-1] / max(forces):.0f} % of its peak, "
             "so this is likely a snap-back, which displacement control cannot follow "
@@ -925,8 +992,10 @@ def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes
     disp, force = problem.load_point()
     d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)), op=MPI.MAX)
     work, stored, dissipated = balance.record()
+    held, denied = problem.held_points()
     return StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                      time.perf_counter() - start, control, work, stored, dissipated)
+                      time.perf_counter() - start, control, work, stored, dissipated,
+                      held, denied)
 
 
 def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
@@ -1017,14 +1086,22 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             compat.scatter_forward(problem.u)
             if problem.contact is not None:  # friction: an obstacle starting to move
                 problem.contact.friction.predict(lam, target)
+            problem.begin_step()
             try:
                 if controlled:
                     target, snes_its = arc.solve(target, dtau)
+                    for _ in _hold_sweeps(problem):
+                        target, its = arc.solve(target, dtau)
+                        snes_its += its
                     iterations = 1
                     if target > 1.0:  # past the end: finish the last stretch under load control
                         raise Overshoot("the dissipation-controlled step overshot load factor 1")
                 else:
                     iterations, snes_its = staggered_step(problem, solver, fixed_point)
+                    for _ in _hold_sweeps(problem):
+                        more, its = staggered_step(problem, solver, fixed_point)
+                        iterations += more
+                        snes_its += its
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)

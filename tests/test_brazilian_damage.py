@@ -17,7 +17,8 @@ from contactdamage.scene import load_scene
 QUICK = ["geometry.mesh_size=0.008", "geometry.fine_size=5e-4", "loading.steps=15",
          "solver.max_step_cuts=3", "solver.max_staggered_iterations=100", "output.plots=false"]
 R = 0.08
-GRADIENT_PEAK_QUARTER = 101937.07  # N, the quarter model's peak reaction (golden)
+GRADIENT_PEAK_QUARTER = 101951.18  # N, the quarter model's peak reaction (golden; 101937.07
+# before the weights took their limit alpha_c = 1 without extension, mazars.weights)
 
 
 def _run(model: str, folder, *extra: str):
@@ -39,8 +40,11 @@ def test_gradient_model_splits_along_the_loaded_diameter(shared_tmp):
     # D_t > 0.9 from under the load to the centre, all along the loaded diameter.
     assert cracked[:, 1].min() < 0.05 * R and cracked[:, 1].max() > 0.95 * R
     assert share == 1.0, share
-    # Past the peak: the force fell before the run stopped.
-    assert summary["steps"] >= 12
+    # Followed to the end of its travel, far past the peak (measured: 37 % of it; the
+    # force levels off near 28 % further on, docs/stability.md).
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "gradient" / "history.csv", delimiter=",", names=True)
+    assert abs(rows["force"][-1]) < 0.45 * summary["peak_force"]
     assert summary["peak_force"] == pytest.approx(GRADIENT_PEAK_QUARTER, rel=1e-4)
     P = 2 * summary["peak_force"]  # the full cylinder
     strength = 2 * P / (np.pi * 2 * R * 0.32)

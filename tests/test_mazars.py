@@ -17,8 +17,10 @@ import pytest
 from contactdamage import mazars
 from contactdamage.mazars import (
     COMPRESSION,
+    CYCLING_FLIPS,
     STRAIN_STATES,
     TENSION,
+    CyclingPoints,
     MazarsParameters,
     MazarsRangeWarning,
     MazarsState,
@@ -335,16 +337,31 @@ def test_weights_sum_to_one_and_match_tensorial_route(nu):
     np.testing.assert_allclose(a_c[pos], r_c, rtol=0.0, atol=1e-9)
 
 
-def test_weights_zero_without_extension():
+def test_weights_without_extension_are_their_limit():
     rng = np.random.default_rng(3)
     a = rng.normal(size=(50, 3, 3))
     eps = -1e-3 * a @ np.swapaxes(a, 1, 2)  # negative (semi)definite: no extension
-    eps = np.concatenate([eps, np.zeros((1, 3, 3))])
     a_t, a_c = weights(eps, COMPRESSION)
-    assert np.all(a_t == 0.0) and np.all(a_c == 0.0)
+    assert np.all(a_t == 0.0) and np.all(a_c == 1.0)
     np.testing.assert_array_equal(equivalent_strain(eps), 0.0)
-    s = update(eps, MazarsState.initial(51, COMPRESSION), COMPRESSION)
+    # The limit from the side of extension: lift the largest principal strain to +delta.
+    w, v = np.linalg.eigh(eps)
+    for delta in (1e-8, 1e-12):
+        lifted = w.copy()
+        lifted[:, -1] = delta
+        eps_ext = v @ (lifted[:, :, None] * np.swapaxes(v, 1, 2))
+        b_t, b_c = weights(eps_ext, COMPRESSION)
+        np.testing.assert_allclose(b_t, 0.0, atol=1e-12)
+        np.testing.assert_allclose(b_c, 1.0, atol=1e-12)
+    # Locally nothing damages without extension; a nonlocal driving strain above kappa0
+    # damages a compressed point as it damages one that extends by a hair: no jump in D.
+    s = update(eps, MazarsState.initial(50, COMPRESSION), COMPRESSION)
     assert np.all(s.D == 0.0)
+    drive = np.full(50, 3e-4)
+    at_zero = update(eps, MazarsState.initial(50, COMPRESSION), COMPRESSION, drive)
+    hair = update(eps_ext, MazarsState.initial(50, COMPRESSION), COMPRESSION, drive)
+    assert np.all(at_zero.D > 0.0)
+    np.testing.assert_allclose(at_zero.D, hair.D, rtol=1e-9)
 
 
 def test_pure_shear():
@@ -574,3 +591,56 @@ def test_driven_tangents_take_the_loading_branch_at_the_front():
     assert forward[0] > 0
     # The committed history is left as it was.
     assert np.array_equal(committed.kappa, kappa)
+
+
+def _state(D):
+    D = np.asarray(D, dtype=float)
+    return MazarsState(kappa=1e-4 + D * 1e-3, D=D.copy(), D_t=D.copy(), D_c=np.zeros_like(D))
+
+
+TOLERANCE = 1e-3  # a damage
+
+
+def test_cycling_points_are_held_then_released():
+    committed = _state([0.2, 0.2])
+    guard = CyclingPoints(2, TOLERANCE)
+    # Point 0 flips between growing by 1e-4 and staying at D_n, as at a kink; point 1 grows.
+    held = None
+    for k in range(CYCLING_FLIPS + 1):
+        trial = _state([0.2 + (1e-4 if k % 2 == 0 else 0.0), 0.25])
+        held = guard.hold(trial, committed)
+    assert held.tolist() == [True, False]
+    assert guard.value[0] == pytest.approx(0.2 + 1e-4)  # held where it was then
+    assert trial.D[1] == 0.25  # untouched
+    # Held while its law stays within the tolerance of the held value, released past it.
+    trial = _state([0.2, 0.25])
+    assert guard.hold(trial, committed)[0] and trial.D[0] == pytest.approx(0.2 + 1e-4)
+    assert guard.gap() == pytest.approx(1e-4)
+    trial = _state([0.2 + 1e-4 + 5 * TOLERANCE, 0.25])
+    assert not guard.hold(trial, committed)[0]
+    assert trial.D[0] == pytest.approx(0.2 + 1e-4 + 5 * TOLERANCE)
+    assert guard.flips[0] == 0  # it must cycle again to be held again
+    guard.reset()
+    assert not guard.held.any() and not guard.flips.any()
+
+
+def test_held_values_bisect_to_the_law():
+    # One held point whose law answers a held value v with f(v): the fixed point v <- f(v)
+    # alone converges slowly (f' = -0.9) or runs away (f' = 1.5, a softening point that
+    # localises); the secant steps inside their bracket find the root either way.
+    for f, solution in ((lambda v: 0.5 - 0.9 * v, 0.5 / 1.9), (lambda v: 1.5 * v - 0.1, 0.2)):
+        _check_settles(f, solution)
+
+
+def _check_settles(f, solution):
+    committed = _state([0.0])
+    guard = CyclingPoints(1, tolerance=0.5)
+    guard.held[0], guard.value[0] = True, 0.1
+    for _ in range(40):
+        trial = _state([max(0.0, f(guard.value[0]))])
+        guard.hold(trial, committed)
+        if guard.gap() <= 1e-6:
+            break
+        guard.settle()
+    assert guard.gap() <= 1e-6
+    assert guard.value[0] == pytest.approx(solution, abs=1e-6)

@@ -75,7 +75,8 @@ def test_form_counts(built):
     assert forms["notched_bar/integral"] == 3  # a sparse matrix, no form
     assert forms["notched_bar"] == 5
     assert forms["block_compression_friction/mu=0"] < forms["block_compression_friction"]
-    assert forms["block_compression_friction/mu=0"] == 3 + 2  # + the contact force forms
+    # + the contact force forms, + the dissipation forms (its scheme is newton)
+    assert forms["block_compression_friction/mu=0"] == 3 + 2 + 2
 
 
 def test_integral_model_reports_its_weights(built):

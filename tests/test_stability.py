@@ -208,6 +208,27 @@ def test_energy_balance_converges_with_the_step(shared_tmp):
     assert errors[1] < 0.35 * errors[0]
 
 
+def test_frictional_base_block_follows_its_softening(shared_tmp):
+    """The built-in block on a frictional base, as a user runs it: Newton with
+    dissipation-controlled steps follows the softening through its snap-backs (the
+    shortening goes back) to the end of the travel, where the force is a few per cent of
+    its peak (measured 1.4 %). Points held at a kink of the damage law stay within
+    solver.kink_tolerance of their law. The energy balance tells a path from a jump (a jump
+    breaks it by 0.2 to 4.5); measured 1.8e-2 at worst over the 147 steps."""
+    scene = load_scene("block_compression_friction", ["output.fields=false",
+                                                      "output.plots=false"])
+    summary = run_scene(scene, shared_tmp / "friction_block", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "friction_block" / "history.csv", delimiter=",",
+                         names=True)
+    force = np.abs(rows["force"])
+    assert rows["load_factor"][-1] == pytest.approx(1.0)
+    assert force[-1] < 0.05 * force.max()
+    assert np.max(np.diff(rows["displacement"])) > 0  # u_y < 0 went back: snap-backs
+    assert np.all(rows["held_gap"] <= scene.solver.kink_tolerance)
+    assert balance_error(rows) < 5e-2
+
+
 def _elastic_punch(extra: list[str]):
     return load_scene("punch", [
         "materials.block.elastic=true", "materials.block.E=31e9", "materials.block.nu=0.2",

@@ -2,8 +2,9 @@
 
 Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr; an
 unusable or busy ``--out`` folder is ``error: --out: <reason>``), 3 a run that did not
-converge (its results up to the last converged step are on disk), 130 / 143 a run ended by
-SIGINT / SIGTERM after its last completed step (the summary says so).
+converge (its results up to the last converged step are on disk), 4 an unexpected error on
+some rank under MPI (one line from that rank; every rank is ended), 130 / 143 a run ended
+by SIGINT / SIGTERM after its last completed step (the summary says so).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from contactdamage.scene import SceneError, builtin_scenes, load_scene
 
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CONVERGED = 3
+EXIT_INTERNAL = 4  # an unexpected error under MPI: every rank is ended
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,6 +59,22 @@ def _rank() -> int:
     return MPI.COMM_WORLD.rank
 
 
+def _abort_other_ranks(err: Exception) -> None:
+    """Under MPI, an error that only some ranks meet would leave the others waiting in a
+    collective forever: say it in one line and end every rank (exit 4). Serially the
+    error goes on up, traceback and all (it is a bug)."""
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    if comm.size == 1:
+        return
+    message = " ".join(str(err).split())
+    message = message if len(message) <= 300 else message[:297] + "..."
+    sys.stderr.write(f"error: rank {comm.rank}: {type(err).__name__}: {message}\n")
+    sys.stderr.flush()
+    comm.Abort(EXIT_INTERNAL)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
     args = _parser().parse_args(argv)
@@ -93,6 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         if err.key != "--out" or _rank() == 0:  # every rank has it: one line
             sys.stderr.write(f"error: {err}\n")
         return EXIT_BAD_INPUT
+    except Exception as err:
+        _abort_other_ranks(err)
+        raise
     return 0 if summary["converged"] else EXIT_NOT_CONVERGED
 
 

@@ -314,3 +314,47 @@ def test_claim_reports_a_busy_folder(shared_tmp):
         with pytest.raises(SceneError, match=r"being written by another run \(pid \d+\)"):
             ResultsFolder.claim(shared_tmp / "lock", comm)
     ResultsFolder.claim(shared_tmp / "lock", comm).release()
+
+# A failure on rank 1 only, while rank 0 waits in a collective (as it would in a solve).
+_ONE_RANK_FAILS = """
+import sys
+import contactdamage.run as run
+def fail(scene, out, comm, quiet=False, stop=None):
+    if comm.rank == 1:
+        raise RuntimeError("disk on fire")
+    comm.barrier()
+run.run_scene = fail
+from contactdamage import cli
+sys.exit(cli.main(["run", "block_tension", "--out", sys.argv[1]]))
+"""
+
+
+@pytest.mark.serial
+def test_an_error_on_one_rank_ends_every_rank(tmp_path):
+    proc = subprocess.run(["mpirun", "-n", "2", sys.executable, "-c", _ONE_RANK_FAILS,
+                           str(tmp_path / "out")], env=ENV, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == cli.EXIT_INTERNAL, proc.stderr
+    ours = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert ours == ["error: rank 1: RuntimeError: disk on fire"], proc.stderr
+
+
+@pytest.mark.serial
+def test_more_ranks_than_cells(tmp_path):
+    """Four ranks on a mesh of two triangles: ranks without cells run along."""
+    args = ["-m", "contactdamage", "run", "block_tension", "--quiet",
+            "--set", "geometry.mesh_size=2.0", "--set", "loading.steps=2",
+            "--set", "output.plots=false"]
+    serial = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "s")],
+                            env=ENV, capture_output=True, text=True, timeout=300)
+    parallel = subprocess.run(["mpirun", "-n", "4", sys.executable, *args, "--out",
+                               str(tmp_path / "p")], env=ENV, capture_output=True,
+                              text=True, timeout=300)
+    assert serial.returncode == 0 and parallel.returncode == 0, parallel.stderr
+    s, p = (json.loads((tmp_path / k / "summary.json").read_text()) for k in ("s", "p"))
+    assert p["mpi_size"] == 4 and p["num_cells"] == s["num_cells"] <= 4
+    assert p["peak_force"] == pytest.approx(s["peak_force"], rel=1e-9)
+    import meshio
+
+    with meshio.xdmf.TimeSeriesReader(str(tmp_path / "p" / "fields.xdmf")) as r:
+        assert r.num_steps == 3  # t = 0 and both steps

@@ -229,6 +229,24 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
     assert balance_error(rows) < 5e-2
 
 
+@pytest.mark.slow
+def test_punch_reaches_its_full_indentation(shared_tmp):
+    """The built-in punch (gradient model, monolithic Newton), as a user runs it, passes its
+    peak, crushes under the punch and reaches the full 1 mm (measured: 713 steps, 160 s,
+    the force at the end 1.3 % of its 0.95 MN peak, the balance 3.6e-3 at the end)."""
+    scene = load_scene("punch", ["output.fields=false", "output.plots=false"])
+    summary = run_scene(scene, shared_tmp / "punch_full", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "punch_full" / "history.csv", delimiter=",",
+                         names=True)
+    force = np.abs(rows["force"])
+    assert rows["displacement"][-1] == pytest.approx(1e-3)
+    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.05 * force.max()
+    W, Psi, Phi = rows["external_work"], rows["stored_energy"], rows["damage_dissipation"]
+    assert abs(W[-1] - Psi[-1] - Phi[-1]) < 1e-2 * W[-1]
+    assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
+
+
 def _elastic_punch(extra: list[str]):
     return load_scene("punch", [
         "materials.block.elastic=true", "materials.block.E=31e9", "materials.block.nu=0.2",

@@ -36,18 +36,18 @@ demo: setup
 
 # Every demo, refreshing the tables and figures under docs/results/ (tens of minutes).
 demos: setup
-	$(PY) demos/block_compression.py --out results
+	$(PY) demos/block_compression.py --out results --table docs/results
 	$(PY) demos/friction_sweep.py --out results/friction_sweep --table docs/results
-	$(PY) demos/brazilian.py --out results/brazilian
+	$(PY) demos/brazilian.py --out results/brazilian --table docs/results
 	$(PY) demos/mindlin.py --fine-size 2.5e-4 --table docs/results/mindlin
 	$(PY) demos/mindlin.py --rigid --frictionless-normal-stage --approach 4.5e-4 --shift 1.7e-4 \
 		--fine-size 2.5e-4 --table docs/results/mindlin_rigid
 	$(PY) demos/hertz.py
-	$(PY) demos/model_economy.py
-	$(PY) demos/alignment_probe.py
-	$(PY) demos/objectivity.py
-	$(PY) demos/mesh_alignment.py
-	$(PY) demos/refinement.py
+	$(PY) demos/model_economy.py --table docs/results
+	$(PY) demos/alignment_probe.py --table docs/results
+	$(PY) demos/objectivity.py --table docs/results
+	$(PY) demos/mesh_alignment.py --table docs/results
+	$(PY) demos/refinement.py --table docs/results
 
 test: test-serial test-mpi
 
@@ -62,9 +62,9 @@ lint: setup
 	$(VENV)/bin/ruff check contactdamage demos tests benchmarks
 
 studies: setup
-	$(PY) demos/objectivity.py
-	$(PY) demos/mesh_alignment.py
-	$(PY) demos/refinement.py
+	$(PY) demos/objectivity.py --table docs/results
+	$(PY) demos/mesh_alignment.py --table docs/results
+	$(PY) demos/refinement.py --table docs/results
 	$(PYTEST) -m slow || [ $$? -eq 5 ]  # exit 5: no slow test collected
 
 bench: setup

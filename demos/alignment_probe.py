@@ -8,7 +8,7 @@ asymmetry of the damage is the mesh's doing. For the local and the gradient mode
 x = 0.5 (``contactdamage.alignment.asymmetry``), the orientation of the damaged zone in
 each half (D > 0.3), and the left field against the mirrored right one (point by point:
 the mirror of a left mesh is a right mesh, so this must vanish up to the solver
-tolerance). Writes ``docs/results/alignment_probe.md``.
+tolerance). Writes ``<--table>/alignment_probe.md``.
 
     python demos/alignment_probe.py                  # mesh_size 0.05 (about a minute)
     python demos/alignment_probe.py --mesh-size 0.025
@@ -94,7 +94,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=16)
     parser.add_argument("--threshold", type=float, default=0.3)
     parser.add_argument("--out", type=Path, default=Path("results/alignment_probe"))
-    parser.add_argument("--table", type=Path, default=Path("docs/results"))
+    parser.add_argument("--table", type=Path, default=Path("results"),
+                        help="folder of the tables (make demos: docs/results)")
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
     logging.disable(logging.INFO)

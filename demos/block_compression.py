@@ -4,7 +4,7 @@ Runs the built-in scenes ``block_compression`` and ``block_tension`` (on rollers
 ``block_compression_friction`` (on a frictional rigid plane, mu = 0.5), each into its own
 results folder (``fields.xdmf`` for ParaView, ``history.csv``, ``summary.json``, plots), and
 compares the peak stress with the Mazars threshold and D_max with the thesis's. Writes
-``docs/results/block.{csv,md}``.
+``<--table>/block.{csv,md}``.
 
     python demos/block_compression.py                        # the three scenes, ~30 s
     python demos/block_compression.py --scenes block_tension
@@ -31,8 +31,8 @@ parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
 parser.add_argument("--mesh-size", type=float, help="element size (m)")
 parser.add_argument("--steps", type=int, help="number of load steps")
 parser.add_argument("--out", type=Path, default=Path("results"), help="parent results folder")
-parser.add_argument("--table", type=Path, default=Path("docs/results"),
-                    help="folder of block.{csv,md}")
+parser.add_argument("--table", type=Path, default=Path("results"),
+                    help="folder of block.{csv,md} (make demos: docs/results)")
 args = parser.parse_args()
 
 # The scene files hold everything; the command-line options only override them.

@@ -28,8 +28,8 @@ parser.add_argument("--models", nargs="+", default=["local", "gradient"],
                     choices=("local", "gradient", "integral"))
 parser.add_argument("--set", action="append", default=[], help="more KEY=VALUE overrides")
 parser.add_argument("--out", type=Path, default=Path("results/brazilian"))
-parser.add_argument("--table", type=Path, default=Path("docs/results"),
-                    help="folder of brazilian.{csv,md,png}")
+parser.add_argument("--table", type=Path, default=Path("results"),
+                    help="folder of brazilian.{csv,md,png} (make demos: docs/results)")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 

@@ -8,7 +8,7 @@ tables VI.3 and VI.4 (converged, staggered iterations, D_max, stress maxima) wit
 each mesh, the direction of its main damage band, and for each model the difference of
 its left and right damage fields on a common grid: the mesh's share of the result, which
 a nonlocal model should shrink. Tables and the four damage maps go to
-``docs/results/mesh_alignment.{csv,md,png}``.
+``<--table>/mesh_alignment.{csv,md,png}``.
 
     python demos/mesh_alignment.py            # 4 runs, about 20 s
     python demos/mesh_alignment.py --quick    # mesh size 0.05 m, 5 steps: what the tests pin
@@ -48,8 +48,8 @@ parser.add_argument("--band", type=float, default=0.25,
                     help="main band: the cells above this fraction of the mesh's D_max")
 parser.add_argument("--grid", type=int, default=201, help="grid nodes along the width")
 parser.add_argument("--out", type=Path, default=Path("results/mesh_alignment"))
-parser.add_argument("--table", type=Path, default=Path("docs/results"),
-                    help="folder of mesh_alignment.{csv,md,png}")
+parser.add_argument("--table", type=Path, default=Path("results"),
+                    help="folder of mesh_alignment.{csv,md,png} (make demos: docs/results)")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 

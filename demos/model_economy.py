@@ -6,7 +6,7 @@ report: displacement dofs, quadrature points, the nonlocal field (and its size),
 contact pairs (rigid obstacle or second body), friction terms, Newton's damage tangent,
 the number of compiled forms; then the wall time of the build (first, which compiles the
 forms unless they are cached, and again with the forms cached) and of a short run: the
-scene's first two nominal load steps. Writes ``docs/results/model_economy.md`` and
+scene's first two nominal load steps. Writes ``<--table>/model_economy.md`` and
 ``.csv``; also runs under ``mpirun``.
 
     python demos/model_economy.py               # quick meshes, all scenes and variants
@@ -128,7 +128,8 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="the scenes' own meshes")
     parser.add_argument("--scenes", default="", help="comma-separated built-in scenes (all)")
     parser.add_argument("--no-variants", action="store_true", help="the built-in scenes only")
-    parser.add_argument("--table", type=Path, default=Path("docs/results"))
+    parser.add_argument("--table", type=Path, default=Path("results"),
+                        help="folder of the tables (make demos: docs/results)")
     args = parser.parse_args()
     comm = MPI.COMM_WORLD
     logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call

@@ -3,7 +3,7 @@
 Three meshes h = l_c/2, l_c/4, l_c/8 in the band where damage localises, for each of the
 local, gradient-enhanced and integral models. The local model's peak load and damage band
 follow the mesh; the nonlocal models converge to a band of finite width. Writes
-``docs/results/objectivity.csv`` and ``.md``, force-displacement curves and damage profiles.
+``<--table>/objectivity.csv`` and ``.md``, force-displacement curves and damage profiles.
 
     python demos/objectivity.py                 # all three meshes (a few minutes)
     python demos/objectivity.py --levels 2      # the two coarsest only (quick)
@@ -24,7 +24,8 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--levels", type=int, default=3, help="meshes h = l_c/2 ... l_c/2^levels")
 parser.add_argument("--models", default="local,gradient,integral")
 parser.add_argument("--out", type=Path, default=Path("results/objectivity"))
-parser.add_argument("--table", type=Path, default=Path("docs/results"))
+parser.add_argument("--table", type=Path, default=Path("results"),
+                    help="folder of the tables (make demos: docs/results)")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 

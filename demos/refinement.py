@@ -14,7 +14,7 @@ for the local and the gradient model:
   h then h/2.
 
 ``block_compression_friction``'s own 4 mm stalls in softening at ~0.33 of the load, so it
-runs to a smaller shortening (``--quad-value``). Writes ``docs/results/refinement.{csv,md}``.
+runs to a smaller shortening (``--quad-value``). Writes ``<--table>/refinement.{csv,md}``.
 
     python demos/refinement.py            # 14 runs, about a minute
     python demos/refinement.py --quick    # coarser meshes, 5 steps: what the tests pin
@@ -44,8 +44,8 @@ parser.add_argument("--quad-value", type=float, default=-1.0e-3,
                     help="block_compression_friction's top displacement (m)")
 parser.add_argument("--quick", action="store_true", help="h doubled, 5 steps")
 parser.add_argument("--out", type=Path, default=Path("results/refinement"))
-parser.add_argument("--table", type=Path, default=Path("docs/results"),
-                    help="folder of refinement.{csv,md}")
+parser.add_argument("--table", type=Path, default=Path("results"),
+                    help="folder of refinement.{csv,md} (make demos: docs/results)")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 

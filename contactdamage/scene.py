@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import typing
 import warnings
@@ -35,9 +36,32 @@ class SceneError(ValueError):
     """
 
     def __init__(self, key: str, reason: str):
+        key, reason = _one_line(key, MAX_KEY_CHARS), _one_line(reason, MAX_REASON_CHARS)
         super().__init__(f"{key}: {reason}")
         self.key = key
         self.reason = reason
+
+
+MAX_KEY_CHARS = 100  # a key or an echoed value is cut to this many characters, with "..."
+MAX_REASON_CHARS = 400
+MAX_VALUE_CHARS = 80
+
+
+def _one_line(text: str, limit: int) -> str:
+    """``text`` on one line (runs of whitespace made one space), cut to ``limit``."""
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _show(value: Any) -> str:
+    """``repr(value)`` cut to a readable length for an error message."""
+    try:
+        text = repr(value)
+    except ValueError:  # an integer of more than 4300 digits
+        text = f"an integer of {value.bit_length()} bits"
+    if len(text) > MAX_VALUE_CHARS:
+        text = text[: MAX_VALUE_CHARS - 3] + "..."
+    return text
 
 
 # --- sections ---------------------------------------------------------------------------
@@ -241,33 +265,52 @@ class Scene:
 # --- generic checks -----------------------------------------------------------------------
 
 
+MAX_INT = 10**9  # any integer entry; the counts below have their own, lower, maxima
+INT_LIMITS = {
+    "loading.steps": 100_000,
+    "control.steps": 100_000,
+    "solver.max_staggered_iterations": 100_000,
+    "solver.snes_max_it": 10_000,
+    "solver.growth_iterations": 10_000,
+    "solver.max_step_cuts": 50,
+    "solver.max_steps": 1_000_000,
+    "output.every": 1_000_000,
+    "output.profile_points": 100_000,
+    "geometry.lower_divisions": 100_000,
+    "geometry.upper_divisions": 100_000,
+}
+
+
 def _check_type(key: str, value: Any, expected: Any) -> Any:
     """Coerce ``value`` to the annotated type ``expected`` or raise SceneError."""
     if expected is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SceneError(key, f"expected a number, got {value!r}")
+            raise SceneError(key, f"expected a number, got {_show(value)}")
         if not math.isfinite(value):
-            raise SceneError(key, f"must be finite, got {value!r}")
+            raise SceneError(key, f"must be finite, got {_show(value)}")
         return float(value)
-    if expected is int:
+    if expected is int:  # a TOML integer: 2.0 and 1e30 are floats, and refused
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SceneError(key, f"expected an integer, got {value!r}")
+            raise SceneError(key, f"expected an integer, got {_show(value)}")
+        limit = INT_LIMITS.get(re.sub(r"\[\d+\]", "", key), MAX_INT)
+        if abs(value) > limit:
+            raise SceneError(key, f"must be <= {limit}, got {_show(value)}")
         return value
     if expected is bool:
         if not isinstance(value, bool):
-            raise SceneError(key, f"expected true or false, got {value!r}")
+            raise SceneError(key, f"expected true or false, got {_show(value)}")
         return value
     if expected is str:
         if not isinstance(value, str):
-            raise SceneError(key, f"expected a string, got {value!r}")
+            raise SceneError(key, f"expected a string, got {_show(value)}")
         return value
     if expected == tuple[tuple[float, ...], ...]:
         if not isinstance(value, list) or not all(isinstance(v, list) for v in value):
-            raise SceneError(key, f"expected a list of points [[x, y], ...], got {value!r}")
+            raise SceneError(key, f"expected a list of points [[x, y], ...], got {_show(value)}")
         return tuple(_check_type(f"{key}[{i}]", v, tuple[float, ...]) for i, v in enumerate(value))
     if expected in (tuple[float, ...], tuple[str, ...]):
         if not isinstance(value, list):
-            raise SceneError(key, f"expected a list, got {value!r}")
+            raise SceneError(key, f"expected a list, got {_show(value)}")
         item = float if expected == tuple[float, ...] else str
         return tuple(_check_type(f"{key}[{i}]", v, item) for i, v in enumerate(value))
     raise TypeError(f"no check for {expected}")  # pragma: no cover - schema error
@@ -276,7 +319,7 @@ def _check_type(key: str, value: Any, expected: Any) -> Any:
 def _build(cls, table: Any, key: str):
     """Build dataclass ``cls`` from a TOML table, rejecting unknown keys and bad types."""
     if not isinstance(table, dict):
-        raise SceneError(key, f"expected a table, got {table!r}")
+        raise SceneError(key, f"expected a table, got {_show(table)}")
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, value in table.items():
@@ -288,12 +331,12 @@ def _build(cls, table: Any, key: str):
 
 def _positive(key: str, value: float) -> None:
     if value <= 0:
-        raise SceneError(key, f"must be > 0, got {value!r}")
+        raise SceneError(key, f"must be > 0, got {_show(value)}")
 
 
 def _one_of(key: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise SceneError(key, f"must be one of {', '.join(choices)}, got {value!r}")
+        raise SceneError(key, f"must be one of {', '.join(choices)}, got {_show(value)}")
 
 
 # --- sections' own checks -----------------------------------------------------------------
@@ -318,10 +361,10 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
     if g.diagonal:
         _one_of("geometry.diagonal", g.diagonal, DIAGONALS)
         if g.cell != "triangle":  # a diagonal splits a quadrilateral into two triangles
-            raise SceneError("geometry.diagonal", f"needs cell = 'triangle', got {g.cell!r}")
+            raise SceneError("geometry.diagonal", f"needs cell = 'triangle', got {_show(g.cell)}")
         if g.generator not in ("block", "two_blocks"):
             raise SceneError("geometry.diagonal", "only the block and two_blocks generators make "
-                                                  f"structured triangles, not {g.generator!r}")
+                                                  f"structured triangles, not {_show(g.generator)}")
     if g.generator == "notched_bar":
         if g.notch_depth >= g.height:
             raise SceneError("geometry.notch_depth", f"must be < height {g.height}")
@@ -356,6 +399,7 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
         if g.cell == "quadrilateral" and (g.upper_offset > 0 or width < g.width):
             raise SceneError("geometry.cell", "two_blocks makes quadrilaterals only for blocks "
                                               "of equal width; use triangle")
+    _check_cell_count(g)
     if g.generator == "file":
         if not g.path:
             raise SceneError("geometry.path", "required when geometry.generator = 'file'")
@@ -368,12 +412,80 @@ def _check_geometry(g: Geometry, base: Path | None) -> Geometry:
     return g
 
 
+MAX_CELLS_2D = 5e6  # about what a 2D run fits in a few GiB (24 GiB, 2 cores here)
+
+
+def estimate_cells(g: Geometry) -> dict[str, float]:
+    """A rough count of the cells the mesh generator would make, before meshing.
+
+    Returns:
+        The count split by the entry that sets the element size of each part (e.g.
+        ``{"geometry.mesh_size": ..., "geometry.fine_size": ...}``); empty for a mesh file.
+        Ratios are taken one length at a time, so tiny sizes give ``inf``, not an error.
+    """
+    per = 1.0 if g.cell == "quadrilateral" else 2.0  # cells per size-by-size square
+
+    def cells(a: float, b: float, size: float) -> float:  # an a-by-b region at size
+        return per * max(1.0, a / size) * max(1.0, b / size)
+
+    out: dict[str, float] = {}
+
+    def add(key: str, count: float) -> None:
+        out[f"geometry.{key}"] = out.get(f"geometry.{key}", 0.0) + count
+
+    ms, w, h = g.mesh_size, g.width, g.height
+    if g.generator == "block":
+        add("mesh_size", cells(w, h, ms))
+    elif g.generator == "notched_bar":
+        if g.band_width > 0:
+            band = min(2.0 * g.band_width, w)
+            add("mesh_size", cells(band, h, ms))
+            if band < w:
+                add("coarse_size" if g.coarse_size > ms else "mesh_size",
+                    cells(w - band, h, max(g.coarse_size, ms)))
+        else:
+            add("mesh_size", cells(w, h, ms))
+    elif g.generator in ("hertz", "cylinder_on_block"):
+        r, fine = g.radius, min(g.fine_size, ms)
+        disk = (0.5 if g.half_disk else 0.25) * math.pi  # the disk's area over r**2
+        add("mesh_size", disk * cells(r, r, ms))
+        zone = 0.5 * math.pi if g.generator == "hertz" else math.pi  # fine zone / fr**2
+        add("fine_size", zone * cells(g.fine_radius, g.fine_radius, fine))
+        if g.generator == "cylinder_on_block":
+            add("coarse_size" if g.coarse_size > ms else "mesh_size",
+                cells((2 if g.half_disk else 1) * w, h, max(g.coarse_size, ms)))
+    elif g.generator == "two_blocks":
+        w2, h2 = g.upper_width or w, g.upper_height or h
+        n1 = g.lower_divisions or max(1.0, w2 / ms)
+        n2 = n1 if g.interface == "matched" else (g.upper_divisions or 1.3 * n1)
+        if g.diagonal or g.cell == "quadrilateral":  # structured grids
+            rows1, rows2 = max(1.0, h / ms), max(1.0, h2 / ms)
+            key = "lower_divisions" if g.lower_divisions else "mesh_size"
+            add(key, per * n1 * max(1.0, w / w2) * rows1)
+            add("upper_divisions" if g.upper_divisions else key, per * n2 * rows2)
+        else:
+            add("mesh_size", cells(w, h, ms) + cells(w2, h2, ms))
+            add("lower_divisions" if g.lower_divisions else "mesh_size", 2 * per * n1)
+            add("upper_divisions" if g.upper_divisions else "mesh_size", 2 * per * n2)
+    return out
+
+
+def _check_cell_count(g: Geometry) -> None:
+    counts = estimate_cells(g)
+    total = sum(counts.values())
+    if total > MAX_CELLS_2D:
+        key = max(counts, key=counts.get)
+        raise SceneError(key, f"the mesh would have about {total:.2g} cells (at most "
+                              f"{MAX_CELLS_2D:.0e} fit in memory): make the mesh coarser "
+                              "or the geometry smaller")
+
+
 def _check_model(m: Model) -> None:
     _one_of("model.hypothesis", m.hypothesis, HYPOTHESES)
     _one_of("model.regularisation", m.regularisation, REGULARISATIONS)
     _positive("model.thickness", m.thickness)
     if m.degree not in (1, 2):
-        raise SceneError("model.degree", f"must be 1 or 2, got {m.degree!r}")
+        raise SceneError("model.degree", f"must be 1 or 2, got {_show(m.degree)}")
     if m.regularisation != "local":
         _positive("model.length", m.length)
 
@@ -403,7 +515,7 @@ def _build_elastic(table: dict, key: str) -> ElasticParameters:
     if preset is not None:
         if preset not in PRESETS:
             raise SceneError(f"{key}.preset",
-                             f"must be one of {', '.join(PRESETS)}, got {preset!r}")
+                             f"must be one of {', '.join(PRESETS)}, got {_show(preset)}")
         values = {"E": PRESETS[preset].E, "nu": PRESETS[preset].nu}
     for name, value in table.items():
         if name not in ("E", "nu"):
@@ -422,7 +534,7 @@ def _build_elastic(table: dict, key: str) -> ElasticParameters:
 
 def _build_material(table: Any, key: str) -> mazars.MazarsParameters:
     if not isinstance(table, dict):
-        raise SceneError(key, f"expected a table, got {table!r}")
+        raise SceneError(key, f"expected a table, got {_show(table)}")
     table = dict(table)
     if _check_type(f"{key}.elastic", table.pop("elastic", False), bool):
         return _build_elastic(table, key)
@@ -431,7 +543,7 @@ def _build_material(table: Any, key: str) -> mazars.MazarsParameters:
     if preset is not None:
         if preset not in PRESETS:
             raise SceneError(f"{key}.preset",
-                             f"must be one of {', '.join(PRESETS)}, got {preset!r}")
+                             f"must be one of {', '.join(PRESETS)}, got {_show(preset)}")
         values = dataclasses.asdict(PRESETS[preset])
     names = [f.name for f in dataclasses.fields(mazars.MazarsParameters)]
     for name, value in table.items():
@@ -476,7 +588,7 @@ def _check_loading(lo: Loading, dim: int) -> None:
     if lo.value == 0 and lo.kind != "none":
         raise SceneError("loading.value", "must be non-zero")
     if not 0 < lo.ramp_to <= 1:
-        raise SceneError("loading.ramp_to", f"must be in (0, 1], got {lo.ramp_to!r}")
+        raise SceneError("loading.ramp_to", f"must be in (0, 1], got {_show(lo.ramp_to)}")
 
 
 def _check_default_loading(data: dict, loading: Loading, contacts: tuple) -> None:
@@ -486,8 +598,9 @@ def _check_default_loading(data: dict, loading: Loading, contacts: tuple) -> Non
         return
     for c in contacts:
         if loading.group in (c.slave, c.master):
-            raise SceneError("loading", f"no [loading] section, and the default (a displacement "
-                                        f"of {loading.group!r}) would act on a contact boundary; "
+            raise SceneError("loading", f"no [loading] section, and the default (a "
+                                        f"displacement of {_show(loading.group)}) would act on a "
+                                        "contact boundary; "
                                         "give [loading] kind = \"none\" to load by obstacles "
                                         "and supports alone")
 
@@ -521,8 +634,8 @@ def _check_control(c: Control, dim: int, loading: Loading, solver: Solver) -> No
     _one_of("control.kind", c.kind, CONTROL_KINDS)
     if c.kind != "opening":
         if c.value <= 0:
-            raise SceneError("control.value", f"must be > 0 for kind {c.kind!r}, "
-                                              f"got {c.value!r}")
+            raise SceneError("control.value", f"must be > 0 for kind {_show(c.kind)}, "
+                                              f"got {_show(c.value)}")
     elif len(c.points) != 2:
         raise SceneError("control.points", f"expected two points [[x1, y1], [x2, y2]], "
                                            f"got {len(c.points)}")
@@ -539,7 +652,7 @@ def _check_control(c: Control, dim: int, loading: Loading, solver: Solver) -> No
         raise SceneError("control.steps", f"must be >= 1, got {c.steps}")
     if not 0 <= c.min_load_fraction < 1:
         raise SceneError("control.min_load_fraction",
-                         f"must be in [0, 1), got {c.min_load_fraction!r}")
+                         f"must be in [0, 1), got {_show(c.min_load_fraction)}")
     _positive("control.tolerance", c.tolerance)
     # The load factor is the unknown: a load held past ramp_to would not respond to it.
     if loading.ramp_to != 1:
@@ -586,15 +699,15 @@ def _check_contact(c: Contact, key: str, dim: int) -> None:
     if c.theta not in (1, 0, -1):  # checked even for penalty, which ignores it
         raise SceneError(f"{key}.theta", f"must be 1, 0 or -1, got {c.theta}")
     if not 0 <= c.motion_from < 1:
-        raise SceneError(f"{key}.motion_from", f"must be in [0, 1), got {c.motion_from!r}")
+        raise SceneError(f"{key}.motion_from", f"must be in [0, 1), got {_show(c.motion_from)}")
     _check_friction(c, key)
 
 
 def _check_friction(c: Contact, key: str) -> None:
     if c.friction < 0:
-        raise SceneError(f"{key}.friction", f"must be >= 0, got {c.friction!r}")
+        raise SceneError(f"{key}.friction", f"must be >= 0, got {_show(c.friction)}")
     if not 0 <= c.friction_from < 1:
-        raise SceneError(f"{key}.friction_from", f"must be in [0, 1), got {c.friction_from!r}")
+        raise SceneError(f"{key}.friction_from", f"must be in [0, 1), got {_show(c.friction_from)}")
 
 
 def _check_output(o: Output) -> None:
@@ -710,7 +823,8 @@ def read_scene_table(spec: str) -> tuple[dict, Path | None]:
         entry = folder / f"{spec}.toml"
         if not entry.is_file():
             names = ", ".join(builtin_scenes())
-            raise SceneError("scene", f"unknown built-in scene {spec!r} (expected one of {names})")
+            raise SceneError("scene", f"unknown built-in scene {_show(spec)} "
+                                      f"(expected one of {names})")
         text, base = entry.read_text(), Path.cwd()
     try:
         return tomllib.loads(text), base
@@ -721,10 +835,10 @@ def read_scene_table(spec: str) -> tuple[dict, Path | None]:
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``KEY=VALUE`` into a key path and a TOML-typed value (bare words are strings)."""
     if "=" not in text:
-        raise SceneError("--set", f"expected KEY=VALUE, got {text!r}")
+        raise SceneError("--set", f"expected KEY=VALUE, got {_show(text)}")
     key, raw = (s.strip() for s in text.split("=", 1))
     if not key or any(not part for part in key.split(".")):
-        raise SceneError("--set", f"bad key {key!r}")
+        raise SceneError("--set", f"bad key {_show(key)}")
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

@@ -91,7 +91,49 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("text, argv, expected", BAD)
+HUGE = [
+    # Absurd numbers: not finite, or counts past their maxima (integers given as floats are
+    # refused like any float), or a mesh that would not fit the machine.
+    (GOOD.replace("mesh_size = 0.5", "mesh_size = 1e400"), None,
+     "geometry.mesh_size: must be finite, got inf"),
+    (GOOD.replace("steps = 2", "steps = 1000000000000000000000000000000"), None,
+     "loading.steps: must be <= 100000, got 1000000000000000000000000000000"),
+    (GOOD.replace("steps = 2", "steps = 1e30"), None, "loading.steps: expected an integer"),
+    (GOOD.replace("steps = 2", "steps = 2.0"), None, "loading.steps: expected an integer"),
+    (GOOD, ["--set", "solver.snes_max_it=1e20"], "solver.snes_max_it: expected an integer"),
+    (GOOD, ["--set", "solver.snes_max_it=100000000000000000000"],
+     "solver.snes_max_it: must be <= 10000"),
+    (GOOD, ["--set", "output.profile_points=1e9"], "output.profile_points: expected an integer"),
+    (GOOD, ["--set", "output.profile_points=1000000000"],
+     "output.profile_points: must be <= 100000"),
+    (GOOD, ["--set", "solver.max_step_cuts=1000"], "solver.max_step_cuts: must be <= 50"),
+    (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
+    ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
+     "geometry.lower_divisions: expected an integer"),
+    ("", ["two_blocks", "--set", "geometry.lower_divisions=1000000000000"],
+     "geometry.lower_divisions: must be <= 100000"),
+    ("", ["two_blocks", "--set", "geometry.diagonal=left", "--set", "geometry.cell=triangle",
+          "--set", "geometry.mesh_size=0.01", "--set", "geometry.lower_divisions=100000"],
+     "geometry.lower_divisions: the mesh would have about"),
+    (GOOD, ["--set", "geometry.mesh_size=1e-4"],
+     "geometry.mesh_size: the mesh would have about 2e+08 cells"),
+    (GOOD, ["--set", "geometry.mesh_size=5e-324"], "geometry.mesh_size: the mesh would have "
+                                                   "about inf cells"),
+    (GOOD, ["--set", "geometry.width=1e300"], "geometry.mesh_size: the mesh would have"),
+    ("", ["hertz", "--set", "geometry.fine_size=1e-7"],
+     "geometry.fine_size: the mesh would have about"),
+    ("", ["notched_bar", "--set", "geometry.mesh_size=2e-5"],
+     "geometry.mesh_size: the mesh would have about 3e+07 cells"),
+    ("", ["hertz_block", "--set", "geometry.width=1e3", "--set", "geometry.height=1e3"],
+     "geometry.coarse_size: the mesh would have about"),
+    (GOOD, ["--set", "materials.block.E=1e400"], "materials.block.E: must be finite"),
+    (GOOD, ["--set", "supports.0.value=-inf"], "supports[0].value: must be finite"),
+    ("", ["hertz", "--set", "contact.0.normal=[0.0, nan]"], "contact[0].normal[1]: must be "
+                                                            "finite"),
+]
+
+
+@pytest.mark.parametrize("text, argv, expected", BAD + HUGE)
 def test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected):
     args = ["check"]
     if argv and not argv[0].startswith("--"):

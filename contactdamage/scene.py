@@ -509,13 +509,18 @@ class ElasticParameters(mazars.MazarsParameters):
 ELASTIC_KAPPA0 = 1e10  # an equivalent strain no small-strain computation reaches
 
 
-def _build_elastic(table: dict, key: str) -> ElasticParameters:
-    values: dict[str, Any] = {}
+def _pop_preset(table: dict, key: str) -> str | None:
+    """Take ``preset`` out of a material table: None, or the name of a preset."""
     preset = table.pop("preset", None)
     if preset is not None:
-        if preset not in PRESETS:
-            raise SceneError(f"{key}.preset",
-                             f"must be one of {', '.join(PRESETS)}, got {_show(preset)}")
+        _one_of(f"{key}.preset", _check_type(f"{key}.preset", preset, str), tuple(PRESETS))
+    return preset
+
+
+def _build_elastic(table: dict, key: str) -> ElasticParameters:
+    values: dict[str, Any] = {}
+    preset = _pop_preset(table, key)
+    if preset is not None:
         values = {"E": PRESETS[preset].E, "nu": PRESETS[preset].nu}
     for name, value in table.items():
         if name not in ("E", "nu"):
@@ -538,12 +543,9 @@ def _build_material(table: Any, key: str) -> mazars.MazarsParameters:
     table = dict(table)
     if _check_type(f"{key}.elastic", table.pop("elastic", False), bool):
         return _build_elastic(table, key)
-    preset = table.pop("preset", None)
+    preset = _pop_preset(table, key)
     values: dict[str, Any] = {}
     if preset is not None:
-        if preset not in PRESETS:
-            raise SceneError(f"{key}.preset",
-                             f"must be one of {', '.join(PRESETS)}, got {_show(preset)}")
         values = dataclasses.asdict(PRESETS[preset])
     names = [f.name for f in dataclasses.fields(mazars.MazarsParameters)]
     for name, value in table.items():

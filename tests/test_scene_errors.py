@@ -130,6 +130,15 @@ HUGE = [
     (GOOD, ["--set", "supports.0.value=-inf"], "supports[0].value: must be finite"),
     ("", ["hertz", "--set", "contact.0.normal=[0.0, nan]"], "contact[0].normal[1]: must be "
                                                             "finite"),
+    # Wrong types.
+    (GOOD.replace('preset = "compression"', "preset = []"), None,
+     "materials.block.preset: expected a string, got []"),
+    ("", ["hertz", "--set", "materials.cylinder.preset=1"],
+     "materials.cylinder.preset: expected a string, got 1"),
+    ("", ["hertz", "--set", "materials.cylinder.preset=granite"],
+     "materials.cylinder.preset: must be one of compression, tension, got 'granite'"),
+    (GOOD, ["--set", "supports=1"], "supports: expected an array of tables"),
+    (GOOD, ["--set", "name=[]"], "name: expected a string"),
 ]
 
 
@@ -210,3 +219,55 @@ def test_scenes_lists_builtins():
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
     assert "block_compression" in proc.stdout and "block_tension" in proc.stdout
+
+
+def _entries(node, prefix=()):
+    """Every key path of a scene table (into tables and arrays)."""
+    items = node.items() if isinstance(node, dict) else enumerate(node)
+    for k, v in items:
+        yield prefix + (k,)
+        if isinstance(v, (dict, list)):
+            yield from _entries(v, prefix + (k,))
+
+
+@pytest.mark.parametrize("name", ["block_compression", "hertz", "mindlin", "eccentric_blocks",
+                                  "notched_bar"])
+def test_every_entry_of_a_wrong_type_is_a_scene_error(name):
+    """A list, a table, a string or a boolean in place of any entry (resolved, so with every
+    key), or of any preset (``preset = []`` was a TypeError), is a SceneError or accepted."""
+    import copy
+    import tomllib
+
+    from contactdamage.scene import SceneError
+
+    data = tomllib.loads(to_toml(resolved_table(load_scene(name))))
+    for body in data["materials"].values():
+        body["preset"] = "compression"
+    for path in list(_entries(data)):
+        for bad in ([], {}, "x", True, [{}]):
+            changed = copy.deepcopy(data)
+            node = changed
+            for k in path[:-1]:
+                node = node[k]
+            node[path[-1]] = bad
+            try:
+                scene_from_dict(changed)
+            except SceneError:
+                pass
+
+
+@pytest.mark.parametrize("replace, expected", [
+    (('generator = "block"', 'generator = "' + "x" * 10_000_000 + '"'),
+     "geometry.generator: must be one of"),
+    (('fix = ["y"]', 'fix = ["y"]\nramp = [' + "0.5, " * 1_000_000 + "]"),
+     "supports[0].ramp: expected [start, end]"),
+    (("[materials.block]", '[materials."' + "b\\n" * 100_000 + '"]\nE = -1.0'),
+     "materials.b b b"),
+])
+def test_long_values_are_cut(tmp_path, capsys, replace, expected):
+    """A 10 MB value (or key) is not echoed whole: the line is cut, with "..."."""
+    code = cli.main(["check", write(tmp_path, GOOD.replace(*replace))])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_BAD_INPUT
+    assert len(err.splitlines()) == 1 and len(err) < 600, err[:1000]
+    assert err.startswith(f"error: {expected}") and "..." in err, err

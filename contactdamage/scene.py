@@ -812,26 +812,49 @@ def builtin_scenes() -> dict[str, str]:
 def read_scene_table(spec: str) -> tuple[dict, Path | None]:
     """Parse a scene file path or a built-in name into a TOML table.
 
+    An existing file is read; otherwise a plain name (no folder, no ``.toml``) is a
+    built-in scene, even where a folder of that name exists here (the folder is not a
+    scene). A file named like a built-in scene is read, with a warning saying so.
+
     Returns:
         The table and the folder relative paths in it refer to.
     """
     path = Path(spec)
-    if path.suffix == ".toml" or path.exists():
-        if not path.is_file():
-            raise SceneError("scene", f"no such file: {spec}")
-        text, base = path.read_text(), path.parent
+    folder = resources.files("contactdamage") / "scenes"
+    plain = bool(spec) and Path(spec).name == spec and spec not in (".", "..") \
+        and path.suffix != ".toml" and "\\" not in spec
+    builtin = folder / f"{spec}.toml" if plain else None
+    if path.is_file():
+        if builtin is not None and builtin.is_file():
+            warnings.warn(f"scene: {spec!r} is both a file here and a built-in scene; reading "
+                          f"the file (give ./{spec} to say so, or move it)", stacklevel=2)
+        text, base = _read_text(path, spec), path.parent
+    elif builtin is not None and builtin.is_file():
+        text, base = builtin.read_text(), Path.cwd()
+    elif path.is_dir():
+        raise SceneError("scene", f"{_show(spec)} is a folder, not a scene file")
+    elif path.suffix == ".toml" or not plain or path.exists():
+        raise SceneError("scene", f"no such file: {_show(spec)}")
     else:
-        folder = resources.files("contactdamage") / "scenes"
-        entry = folder / f"{spec}.toml"
-        if not entry.is_file():
-            names = ", ".join(builtin_scenes())
-            raise SceneError("scene", f"unknown built-in scene {_show(spec)} "
-                                      f"(expected one of {names})")
-        text, base = entry.read_text(), Path.cwd()
+        names = ", ".join(builtin_scenes())
+        raise SceneError("scene", f"unknown built-in scene {_show(spec)} "
+                                  f"(expected one of {names})")
     try:
         return tomllib.loads(text), base
     except tomllib.TOMLDecodeError as err:
         raise SceneError("scene", f"malformed TOML in {spec}: {err}") from None
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise SceneError("scene", f"bad value in {spec}: {err}") from None
+
+
+def _read_text(path: Path, spec: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as err:
+        raise SceneError("scene", f"{spec} is not UTF-8 text (byte {err.start}: "
+                                  f"{err.reason})") from None
+    except OSError as err:
+        raise SceneError("scene", f"cannot read {spec}: {err.strerror or err}") from None
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -845,6 +868,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
+    except ValueError as err:  # e.g. an integer of more than 4300 digits
+        raise SceneError(key, f"bad value given with --set: {err}") from None
     return key.split("."), value
 
 

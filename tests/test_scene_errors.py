@@ -271,3 +271,42 @@ def test_long_values_are_cut(tmp_path, capsys, replace, expected):
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.splitlines()) == 1 and len(err) < 600, err[:1000]
     assert err.startswith(f"error: {expected}") and "..." in err, err
+
+
+def test_unreadable_scene_files(tmp_path, capsys):
+    """Not UTF-8, a folder, a 5000-digit integer: one line each (permissions cannot be tested
+    as root; they go the same way, through OSError)."""
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(GOOD.replace('"t"', '"caf\xe9"').encode("latin-1"))
+    (tmp_path / "folder.toml").mkdir()
+    (tmp_path / "folder").mkdir()
+    huge = tmp_path / "huge.toml"
+    huge.write_text(GOOD.replace("steps = 2", "steps = " + "9" * 5000))
+    for spec, expected in ((bad, f"scene: {bad} is not UTF-8 text (byte "),
+                           (tmp_path / "folder.toml", "scene: "),
+                           (tmp_path / "folder", "scene: "),
+                           (huge, "scene: bad value in ")):
+        assert cli.main(["check", str(spec)]) == cli.EXIT_BAD_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and err.startswith(f"error: {expected}"), err
+        if "folder" in str(spec):
+            assert "is a folder, not a scene file" in err
+    assert cli.main(["check", write(tmp_path, GOOD), "--set", "loading.steps=" + "9" * 5000]) \
+        == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith("error: loading.steps: bad value given with --set")
+
+
+def test_a_folder_does_not_shadow_a_builtin_scene(tmp_path, monkeypatch, capsys):
+    """``check hertz`` where a folder ``hertz`` exists reads the built-in; a file ``hertz``
+    is read, with a warning that names both."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "hertz").mkdir()
+    assert cli.main(["check", "hertz"]) == 0
+    assert capsys.readouterr().out.strip() == f"{load_scene('hertz').name}: ok"
+    (tmp_path / "hertz").rmdir()
+    (tmp_path / "hertz").write_text(GOOD)
+    with pytest.warns(UserWarning, match="'hertz' is both a file here and a built-in scene; "
+                                         "reading the file"):
+        assert load_scene("hertz").name == "t"
+    assert cli.main(["check", "./hertz"]) == 0  # a path is a path: no warning
+    assert capsys.readouterr().err == ""

@@ -676,6 +676,9 @@ def _check_contact(c: Contact, key: str, dim: int) -> None:
     if not c.slave:
         raise SceneError(f"{key}.slave", "give the facet group that touches the obstacle")
     if c.master:  # contact against a deformable body (contactdamage.pairing)
+        if c.master == c.slave:
+            raise SceneError(f"{key}.master", f"must differ from slave {_show(c.slave)} "
+                                              "(a boundary does not contact itself)")
         _one_of(f"{key}.projection", c.projection, PROJECTIONS)
         _one_of(f"{key}.method", c.method, CONTACT_METHODS)
         _positive(f"{key}.gamma", c.gamma)
@@ -741,6 +744,7 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
     name = data.get("name", "scene")
     description = data.get("description", "")
     _check_type("name", name, str)
+    _check_name(name)
     _check_type("description", description, str)
     geometry = _check_geometry(_build(Geometry, data.get("geometry", {}), "geometry"), base)
     model = _build(Model, data.get("model", {}), "model")
@@ -781,6 +785,22 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
                  materials=materials, supports=supports, loading=loading,
                  solver=solver, output=output, contacts=contacts, control=control,
                  source=data)
+
+
+MAX_NAME_CHARS = 100
+
+
+def _check_name(name: str) -> None:
+    """The name is the default results folder (``results/<name>``) and mesh file name."""
+    if not name.strip() or name in (".", ".."):
+        raise SceneError("name", f"must name a folder, got {_show(name)}")
+    if len(name) > MAX_NAME_CHARS:
+        raise SceneError("name", f"must be at most {MAX_NAME_CHARS} characters (it names the "
+                                 f"results folder), got {len(name)}")
+    bad = sorted({c for c in name if c in "/\\" or not c.isprintable()})
+    if bad:
+        raise SceneError("name", f"must not contain {_show(''.join(bad))} (it names the "
+                                 "results folder)")
 
 
 def _build_array(cls, entries: Any, key: str, check, dim: int) -> tuple:

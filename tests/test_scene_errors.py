@@ -139,6 +139,16 @@ HUGE = [
      "materials.cylinder.preset: must be one of compression, tension, got 'granite'"),
     (GOOD, ["--set", "supports=1"], "supports: expected an array of tables"),
     (GOOD, ["--set", "name=[]"], "name: expected a string"),
+    # Names that would not make a results folder; a contact of a boundary with itself.
+    (GOOD.replace('name = "t"', 'name = "../../etc"'), None, "name: must not contain '/'"),
+    (GOOD.replace('name = "t"', 'name = "a\\\\b"'), None, "name: must not contain '\\\\'"),
+    (GOOD.replace('name = "t"', 'name = "a\\tb"'), None, "name: must not contain '\\t'"),
+    (GOOD.replace('name = "t"', 'name = ".."'), None, "name: must name a folder, got '..'"),
+    (GOOD.replace('name = "t"', 'name = " "'), None, "name: must name a folder"),
+    (GOOD.replace('name = "t"', 'name = "' + "n" * 101 + '"'), None,
+     "name: must be at most 100 characters (it names the results folder), got 101"),
+    ("", ["two_blocks", "--set", "contact.0.master=upper_bottom"],
+     "contact[0].master: must differ from slave 'upper_bottom'"),
 ]
 
 

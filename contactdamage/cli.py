@@ -36,7 +36,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="override a scene entry, e.g. loading.steps=10")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
-    check = sub.add_parser("check", help="validate a scene without running it")
+    check = sub.add_parser("check", help="validate a scene (and its names against its mesh) "
+                                         "without running it")
     check.add_argument("scene")
     check.add_argument("--set", dest="overrides", action="append", default=[],
                        metavar="KEY=VALUE")
@@ -85,7 +86,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         scene = load_scene(args.scene, args.overrides)
-        if args.command == "check":
+        if args.command == "check":  # and the names and points against the gmsh mesh
+            from contactdamage.geometry import check_names
+
+            check_names(scene)
             print(f"{scene.name}: ok")
             return 0
         if args.command == "mesh":

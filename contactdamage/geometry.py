@@ -453,6 +453,55 @@ def write_msh(g: Geometry, path: Path) -> None:
         raise SceneError(*error)
 
 
+def check_names(scene) -> None:
+    """What a run would find first about the scene's names and points, from the gmsh mesh
+    alone (serially, no DOLFINx mesh): bodies without a material or materials without a
+    body, missing boundary groups, support and control points that are no mesh vertex.
+
+    Raises:
+        SceneError: The first mismatch, with the key a run would report.
+    """
+    import gmsh
+
+    try:
+        names, error = _generate(gmsh, scene.geometry)
+        nodes = gmsh.model.mesh.getNodes()[1].reshape(-1, 3) if error is None else None
+    finally:
+        gmsh.finalize()
+    if error is not None:
+        raise SceneError(*error)
+    bodies, boundaries = names
+    for body in scene.materials:
+        if body not in bodies:
+            raise SceneError(f"materials.{body}", f"no such body in the mesh (bodies: "
+                                                  f"{', '.join(bodies)})")
+    for body in bodies:
+        if body not in scene.materials:
+            raise SceneError("materials", f"body {body!r} of the mesh has no material")
+    groups = [(f"supports[{i}].group", s.group) for i, s in enumerate(scene.supports) if s.group]
+    if scene.loading.kind != "none":
+        groups.append(("loading.group", scene.loading.group))
+    for i, c in enumerate(scene.contacts):
+        groups += [(f"contact[{i}].slave", c.slave)] + ([(f"contact[{i}].master", c.master)]
+                                                        if c.master else [])
+    for key, group in groups:
+        if group not in boundaries:
+            raise SceneError(key, f"no such boundary group {group!r} "
+                                  f"(groups: {', '.join(boundaries) or 'none'})")
+    tol = 1e-8 * max(scene.geometry.width, scene.geometry.height)
+    points = [(f"supports[{i}].point", s.point, False) for i, s in enumerate(scene.supports)
+              if s.point]
+    if scene.control is not None and scene.control.kind == "opening":
+        points += [(f"control.points[{i}]", p, True) for i, p in enumerate(scene.control.points)]
+    for key, point, unique in points:
+        at = np.linalg.norm(nodes[:, :len(point)] - np.array(point), axis=1) < tol
+        count = int(np.count_nonzero(at))
+        if count == 0 or (unique and count > 1):
+            raise SceneError(key, f"no mesh vertex at {list(point)}" if count == 0 else
+                             f"{count} mesh vertices at {list(point)} (bodies meet there); "
+                             "pick a vertex of one body")
+
+
 def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
     """Build (or read) the mesh of a scene and distribute it over ``comm``.
 

@@ -171,6 +171,45 @@ def test_good_scene_checks(tmp_path, capsys):
     assert "t: ok" in capsys.readouterr().out
 
 
+CONTROL = "\n[control]\nkind = \"opening\"\ncomponent = \"x\"\nvalue = 1e-4\n"
+MESH_NAMES = [  # what check finds against the gmsh mesh, as a run would
+    (GOOD.replace('group = "bottom"', 'group = "floor"'), None,
+     "supports[0].group: no such boundary group 'floor' (groups: bottom, right, top, left)"),
+    (GOOD.replace("materials.block", "materials.slab"), None,
+     "materials.slab: no such body in the mesh (bodies: block)"),
+    (GOOD.replace("[materials.block]", "[materials.slab]\npreset = \"tension\"\n"
+                                       "[materials.block]"), None,
+     "materials.slab: no such body in the mesh"),
+    (GOOD.replace('kind = "displacement"', 'kind = "displacement"\ngroup = "roof"'), None,
+     "loading.group: no such boundary group 'roof'"),
+    (GOOD.replace('group = "bottom"', "point = [0.3, 0.3]"), None,
+     "supports[0].point: no mesh vertex at [0.3, 0.3]"),
+    (GOOD + CONTROL + "points = [[0.0, 0.0], [0.3, 1.0]]\n", None,
+     "control.points[1]: no mesh vertex at [0.3, 1.0]"),
+    ("", ["two_blocks", "--set", "contact.0.slave=upper_top"],
+     "contact[0].slave: no such boundary group 'upper_top'"),
+    ("", ["two_blocks", "--set", "contact.0.master=lower_free"],
+     "contact[0].master: no such boundary group 'lower_free'"),
+    ("", ["hertz", "--set", "geometry.fine_size=-1e-3"], "geometry.fine_size: must be > 0"),
+]
+
+
+@pytest.mark.parametrize("text, argv, expected", MESH_NAMES)
+def test_check_finds_what_run_would(tmp_path, capsys, text, argv, expected):
+    test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected)
+
+
+def test_check_counts_control_vertices(tmp_path, capsys):
+    """A control point where two bodies meet has two vertices: check says so, as run does."""
+    text = (Path(__file__).parents[1] / "contactdamage" / "scenes" / "two_blocks.toml").read_text()
+    text += CONTROL + "points = [[0.0, 1.0], [1.0, 0.0]]\n"
+    assert cli.main(["check", write(tmp_path, text)]) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith(
+        "error: control.points[0]: 2 mesh vertices at [0.0, 1.0] (bodies meet there)")
+    text = text.replace("[[0.0, 1.0], [1.0, 0.0]]", "[[0.0, 0.0], [1.0, 0.0]]")
+    assert cli.main(["check", write(tmp_path, text)]) == 0, capsys.readouterr().err
+
+
 def test_missing_body_and_group_are_caught_when_meshing(shared_tmp, capsys):
     """Names that only the mesh knows: a material for a body the mesh lacks, a missing group."""
     from contactdamage.run import run_scene

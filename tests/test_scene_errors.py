@@ -91,7 +91,68 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("text, argv, expected", BAD)
+HUGE = [
+    # Absurd numbers: not finite, or counts past their maxima (integers given as floats are
+    # refused like any float), or a mesh that would not fit the machine.
+    (GOOD.replace("mesh_size = 0.5", "mesh_size = 1e400"), None,
+     "geometry.mesh_size: must be finite, got inf"),
+    (GOOD.replace("steps = 2", "steps = 1000000000000000000000000000000"), None,
+     "loading.steps: must be <= 100000, got 1000000000000000000000000000000"),
+    (GOOD.replace("steps = 2", "steps = 1e30"), None, "loading.steps: expected an integer"),
+    (GOOD.replace("steps = 2", "steps = 2.0"), None, "loading.steps: expected an integer"),
+    (GOOD, ["--set", "solver.snes_max_it=1e20"], "solver.snes_max_it: expected an integer"),
+    (GOOD, ["--set", "solver.snes_max_it=100000000000000000000"],
+     "solver.snes_max_it: must be <= 10000"),
+    (GOOD, ["--set", "output.profile_points=1e9"], "output.profile_points: expected an integer"),
+    (GOOD, ["--set", "output.profile_points=1000000000"],
+     "output.profile_points: must be <= 100000"),
+    (GOOD, ["--set", "solver.max_step_cuts=1000"], "solver.max_step_cuts: must be <= 50"),
+    (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
+    ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
+     "geometry.lower_divisions: expected an integer"),
+    ("", ["two_blocks", "--set", "geometry.lower_divisions=1000000000000"],
+     "geometry.lower_divisions: must be <= 100000"),
+    ("", ["two_blocks", "--set", "geometry.diagonal=left", "--set", "geometry.cell=triangle",
+          "--set", "geometry.mesh_size=0.01", "--set", "geometry.lower_divisions=100000"],
+     "geometry.lower_divisions: the mesh would have about"),
+    (GOOD, ["--set", "geometry.mesh_size=1e-4"],
+     "geometry.mesh_size: the mesh would have about 2e+08 cells"),
+    (GOOD, ["--set", "geometry.mesh_size=5e-324"], "geometry.mesh_size: the mesh would have "
+                                                   "about inf cells"),
+    (GOOD, ["--set", "geometry.width=1e300"], "geometry.mesh_size: the mesh would have"),
+    ("", ["hertz", "--set", "geometry.fine_size=1e-7"],
+     "geometry.fine_size: the mesh would have about"),
+    ("", ["notched_bar", "--set", "geometry.mesh_size=2e-5"],
+     "geometry.mesh_size: the mesh would have about 3e+07 cells"),
+    ("", ["hertz_block", "--set", "geometry.width=1e3", "--set", "geometry.height=1e3"],
+     "geometry.coarse_size: the mesh would have about"),
+    (GOOD, ["--set", "materials.block.E=1e400"], "materials.block.E: must be finite"),
+    (GOOD, ["--set", "supports.0.value=-inf"], "supports[0].value: must be finite"),
+    ("", ["hertz", "--set", "contact.0.normal=[0.0, nan]"], "contact[0].normal[1]: must be "
+                                                            "finite"),
+    # Wrong types.
+    (GOOD.replace('preset = "compression"', "preset = []"), None,
+     "materials.block.preset: expected a string, got []"),
+    ("", ["hertz", "--set", "materials.cylinder.preset=1"],
+     "materials.cylinder.preset: expected a string, got 1"),
+    ("", ["hertz", "--set", "materials.cylinder.preset=granite"],
+     "materials.cylinder.preset: must be one of compression, tension, got 'granite'"),
+    (GOOD, ["--set", "supports=1"], "supports: expected an array of tables"),
+    (GOOD, ["--set", "name=[]"], "name: expected a string"),
+    # Names that would not make a results folder; a contact of a boundary with itself.
+    (GOOD.replace('name = "t"', 'name = "../../etc"'), None, "name: must not contain '/'"),
+    (GOOD.replace('name = "t"', 'name = "a\\\\b"'), None, "name: must not contain '\\\\'"),
+    (GOOD.replace('name = "t"', 'name = "a\\tb"'), None, "name: must not contain '\\t'"),
+    (GOOD.replace('name = "t"', 'name = ".."'), None, "name: must name a folder, got '..'"),
+    (GOOD.replace('name = "t"', 'name = " "'), None, "name: must name a folder"),
+    (GOOD.replace('name = "t"', 'name = "' + "n" * 101 + '"'), None,
+     "name: must be at most 100 characters (it names the results folder), got 101"),
+    ("", ["two_blocks", "--set", "contact.0.master=upper_bottom"],
+     "contact[0].master: must differ from slave 'upper_bottom'"),
+]
+
+
+@pytest.mark.parametrize("text, argv, expected", BAD + HUGE)
 def test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected):
     args = ["check"]
     if argv and not argv[0].startswith("--"):
@@ -108,6 +169,45 @@ def test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected):
 def test_good_scene_checks(tmp_path, capsys):
     assert cli.main(["check", write(tmp_path, GOOD)]) == 0
     assert "t: ok" in capsys.readouterr().out
+
+
+CONTROL = "\n[control]\nkind = \"opening\"\ncomponent = \"x\"\nvalue = 1e-4\n"
+MESH_NAMES = [  # what check finds against the gmsh mesh, as a run would
+    (GOOD.replace('group = "bottom"', 'group = "floor"'), None,
+     "supports[0].group: no such boundary group 'floor' (groups: bottom, right, top, left)"),
+    (GOOD.replace("materials.block", "materials.slab"), None,
+     "materials.slab: no such body in the mesh (bodies: block)"),
+    (GOOD.replace("[materials.block]", "[materials.slab]\npreset = \"tension\"\n"
+                                       "[materials.block]"), None,
+     "materials.slab: no such body in the mesh"),
+    (GOOD.replace('kind = "displacement"', 'kind = "displacement"\ngroup = "roof"'), None,
+     "loading.group: no such boundary group 'roof'"),
+    (GOOD.replace('group = "bottom"', "point = [0.3, 0.3]"), None,
+     "supports[0].point: no mesh vertex at [0.3, 0.3]"),
+    (GOOD + CONTROL + "points = [[0.0, 0.0], [0.3, 1.0]]\n", None,
+     "control.points[1]: no mesh vertex at [0.3, 1.0]"),
+    ("", ["two_blocks", "--set", "contact.0.slave=upper_top"],
+     "contact[0].slave: no such boundary group 'upper_top'"),
+    ("", ["two_blocks", "--set", "contact.0.master=lower_free"],
+     "contact[0].master: no such boundary group 'lower_free'"),
+    ("", ["hertz", "--set", "geometry.fine_size=-1e-3"], "geometry.fine_size: must be > 0"),
+]
+
+
+@pytest.mark.parametrize("text, argv, expected", MESH_NAMES)
+def test_check_finds_what_run_would(tmp_path, capsys, text, argv, expected):
+    test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected)
+
+
+def test_check_counts_control_vertices(tmp_path, capsys):
+    """A control point where two bodies meet has two vertices: check says so, as run does."""
+    text = (Path(__file__).parents[1] / "contactdamage" / "scenes" / "two_blocks.toml").read_text()
+    text += CONTROL + "points = [[0.0, 1.0], [1.0, 0.0]]\n"
+    assert cli.main(["check", write(tmp_path, text)]) == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith(
+        "error: control.points[0]: 2 mesh vertices at [0.0, 1.0] (bodies meet there)")
+    text = text.replace("[[0.0, 1.0], [1.0, 0.0]]", "[[0.0, 0.0], [1.0, 0.0]]")
+    assert cli.main(["check", write(tmp_path, text)]) == 0, capsys.readouterr().err
 
 
 def test_missing_body_and_group_are_caught_when_meshing(shared_tmp, capsys):
@@ -168,3 +268,94 @@ def test_scenes_lists_builtins():
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
     assert "block_compression" in proc.stdout and "block_tension" in proc.stdout
+
+
+def _entries(node, prefix=()):
+    """Every key path of a scene table (into tables and arrays)."""
+    items = node.items() if isinstance(node, dict) else enumerate(node)
+    for k, v in items:
+        yield prefix + (k,)
+        if isinstance(v, (dict, list)):
+            yield from _entries(v, prefix + (k,))
+
+
+@pytest.mark.parametrize("name", ["block_compression", "hertz", "mindlin", "eccentric_blocks",
+                                  "notched_bar"])
+def test_every_entry_of_a_wrong_type_is_a_scene_error(name):
+    """A list, a table, a string or a boolean in place of any entry (resolved, so with every
+    key), or of any preset (``preset = []`` was a TypeError), is a SceneError or accepted."""
+    import copy
+    import tomllib
+
+    from contactdamage.scene import SceneError
+
+    data = tomllib.loads(to_toml(resolved_table(load_scene(name))))
+    for body in data["materials"].values():
+        body["preset"] = "compression"
+    for path in list(_entries(data)):
+        for bad in ([], {}, "x", True, [{}]):
+            changed = copy.deepcopy(data)
+            node = changed
+            for k in path[:-1]:
+                node = node[k]
+            node[path[-1]] = bad
+            try:
+                scene_from_dict(changed)
+            except SceneError:
+                pass
+
+
+@pytest.mark.parametrize("replace, expected", [
+    (('generator = "block"', 'generator = "' + "x" * 10_000_000 + '"'),
+     "geometry.generator: must be one of"),
+    (('fix = ["y"]', 'fix = ["y"]\nramp = [' + "0.5, " * 1_000_000 + "]"),
+     "supports[0].ramp: expected [start, end]"),
+    (("[materials.block]", '[materials."' + "b\\n" * 100_000 + '"]\nE = -1.0'),
+     "materials.b b b"),
+])
+def test_long_values_are_cut(tmp_path, capsys, replace, expected):
+    """A 10 MB value (or key) is not echoed whole: the line is cut, with "..."."""
+    code = cli.main(["check", write(tmp_path, GOOD.replace(*replace))])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_BAD_INPUT
+    assert len(err.splitlines()) == 1 and len(err) < 600, err[:1000]
+    assert err.startswith(f"error: {expected}") and "..." in err, err
+
+
+def test_unreadable_scene_files(tmp_path, capsys):
+    """Not UTF-8, a folder, a 5000-digit integer: one line each (permissions cannot be tested
+    as root; they go the same way, through OSError)."""
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(GOOD.replace('"t"', '"caf\xe9"').encode("latin-1"))
+    (tmp_path / "folder.toml").mkdir()
+    (tmp_path / "folder").mkdir()
+    huge = tmp_path / "huge.toml"
+    huge.write_text(GOOD.replace("steps = 2", "steps = " + "9" * 5000))
+    for spec, expected in ((bad, f"scene: {bad} is not UTF-8 text (byte "),
+                           (tmp_path / "folder.toml", "scene: "),
+                           (tmp_path / "folder", "scene: "),
+                           (huge, "scene: bad value in ")):
+        assert cli.main(["check", str(spec)]) == cli.EXIT_BAD_INPUT
+        err = capsys.readouterr().err
+        assert len(err.splitlines()) == 1 and err.startswith(f"error: {expected}"), err
+        if "folder" in str(spec):
+            assert "is a folder, not a scene file" in err
+    assert cli.main(["check", write(tmp_path, GOOD), "--set", "loading.steps=" + "9" * 5000]) \
+        == cli.EXIT_BAD_INPUT
+    assert capsys.readouterr().err.startswith("error: loading.steps: bad value given with --set")
+
+
+def test_a_folder_does_not_shadow_a_builtin_scene(tmp_path, monkeypatch, capsys):
+    """``check hertz`` where a folder ``hertz`` exists reads the built-in; a file ``hertz``
+    is read, with a warning that names both."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "hertz").mkdir()
+    assert cli.main(["check", "hertz"]) == 0
+    assert capsys.readouterr().out.strip() == f"{load_scene('hertz').name}: ok"
+    (tmp_path / "hertz").rmdir()
+    (tmp_path / "hertz").write_text(GOOD)
+    with pytest.warns(UserWarning, match="'hertz' is both a file here and a built-in scene; "
+                                         "reading the file"):
+        assert load_scene("hertz").name == "t"
+    assert cli.main(["check", "./hertz"]) == 0  # a path is a path: no warning
+    assert capsys.readouterr().err == ""

@@ -8,13 +8,16 @@ PY := $(VENV)/bin/python
 APT_PACKAGES := python3-dolfinx python3-petsc4py python3-mpi4py python3-gmsh python3-meshio \
 	python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv python3-h5py \
 	python3-setuptools python3-pip openmpi-bin
+# What the tests need besides: ParaView opens a result as a user's would (about 440 MB;
+# make demo does not need it), under an X server of its own.
+TEST_APT_PACKAGES := python3-paraview xvfb xauth
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export OMPI_MCA_rmaps_base_oversubscribe := 1
 MPIRUN := mpirun -n 2
 PYTEST := $(PY) -m pytest -q -p no:cacheprovider --color=no
 
-.PHONY: setup apt demo demos test test-serial test-mpi lint studies bench stability clean
+.PHONY: setup apt apt-test demo demos test test-serial test-mpi lint studies bench stability clean
 
 setup: $(VENV)/.installed
 
@@ -23,6 +26,14 @@ apt:
 	if [ -n "$$missing" ]; then \
 		echo "installing Debian packages:" $$missing; \
 		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q $$missing; \
+	fi
+
+apt-test:
+	@missing=$$(for p in $(TEST_APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+		echo "installing Debian packages for the tests:" $$missing; \
+		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q \
+			--no-install-recommends $$missing; \
 	fi
 
 $(VENV)/.installed: pyproject.toml | apt
@@ -51,7 +62,7 @@ demos: setup
 
 test: test-serial test-mpi
 
-test-serial: setup
+test-serial: setup apt-test
 	$(PYTEST)
 
 test-mpi: setup

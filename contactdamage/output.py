@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import os
 import platform
 from pathlib import Path
 
@@ -81,6 +82,7 @@ class ResultsWriter:
             self._history_file.flush()
         self.comm.barrier()
         msh = problem.mesh
+        self._num_dofs = problem.num_dofs()  # for a summary written without collectives
         self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
         self._weights = problem.qweights / problem.qweights.sum()
         self.series = None        # the time series file (rank 0), None without fields
@@ -233,6 +235,27 @@ class ResultsWriter:
             "wall_time_s": wall_time,
             "versions": {"dolfinx": dolfinx.__version__, "python": platform.python_version()},
         }
+
+    def provisional_summary(self, history: list[StepRecord], reason: str,
+                            wall_time: float) -> None:
+        """Rank 0 writes a ``summary.json`` from the completed steps alone, with no
+        collective call: what a signal handler can do in the second ``mpirun`` leaves its
+        ranks between SIGTERM and SIGKILL. A run that gets as far replaces it by the full
+        summary (:meth:`finish`)."""
+        if not self.rank0:
+            return
+        last = history[-1] if history else None
+        summary = {
+            "scene": self.problem.scene.name, "converged": False, "reason": reason,
+            "provisional": True, "steps": len(history),
+            "load_factor": last.load_factor if last else 0.0,
+            "D_max": last.D_max if last else 0.0,
+            "peak_force": max((abs(r.force) for r in history), default=0.0),
+            "num_dofs": self._num_dofs, "mpi_size": self.comm.size, "wall_time_s": wall_time,
+        }
+        partial = self.out_dir / ".summary.json.partial"
+        partial.write_text(json.dumps(summary, indent=2) + "\n")
+        os.replace(partial, self.out_dir / "summary.json")
 
     def finish(self, result: RunResult, wall_time: float) -> dict:
         """Close the files, write ``summary.json`` and the plots; returns the summary."""

@@ -17,7 +17,8 @@ from contactdamage.scene import SceneError
 
 # Every file a run writes, in the order an earlier run's are removed: the summary first, so
 # that a run stopped while clearing never leaves an old summary next to new fields.
-OUTPUTS = ("summary.json", "fields.xdmf", "fields.xdmf.tmp", "fields.h5", "history.csv",
+OUTPUTS = ("summary.json", ".summary.json.partial", "fields.xdmf", "fields.xdmf.tmp", "fields.h5",
+           "history.csv",
            "scene.toml", "contact_nodes.csv", "profile.csv", "force_displacement.png",
            "damage.png")
 # Held (flock) by rank 0 for the whole run; holds that rank's pid. Never removed: unlinking

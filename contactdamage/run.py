@@ -52,6 +52,7 @@ class StopSignals:
 
     def __init__(self):
         self.signum = 0
+        self.on_signal = None  # called with the signal number, in the handler (no collectives)
         self._previous = {}
         self._handler = self._handle  # one bound method, to recognise it in rearm()
 
@@ -78,6 +79,11 @@ class StopSignals:
         self.signum = signum
         for s in self.SIGNALS:
             signal.signal(s, signal.SIG_DFL)
+        if self.on_signal is not None:
+            try:
+                self.on_signal(signum)
+            except Exception:  # never from a signal handler: the clean stop still follows
+                pass
 
     def check(self, comm: MPI.Comm, step: int) -> None:
         """Raise :class:`Interrupted` on every rank if any rank got a signal (collective:
@@ -130,6 +136,9 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
             f"results in {out_dir}")
         writer = ResultsWriter(out_dir, problem)
         records: list[StepRecord] = []  # the steps done, should the solver not return
+        if stop is not None:  # under mpirun, SIGKILL follows SIGTERM within a second
+            stop.on_signal = lambda signum: writer.provisional_summary(
+                records, str(Interrupted(signum, len(records))), time.perf_counter() - start)
 
         def on_step(record: StepRecord) -> None:
             records.append(record)
@@ -141,7 +150,8 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         try:
             if stop is not None:
                 stop.check(comm, 0)  # a signal while meshing
-            result = run_load_steps(problem, on_step, log)
+            attempt = None if stop is None else (lambda: stop.check(comm, len(records)))
+            result = run_load_steps(problem, on_step, log, attempt)
         except Interrupted as err:
             interrupted = err
             result = RunResult(converged=False, reason=str(err), history=records)

@@ -1021,7 +1021,8 @@ def _budget_spent(s, steps: int, start: float) -> str:
 
 
 def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
-                   log: Callable[[str], None] = print) -> RunResult:
+                   log: Callable[[str], None] = print,
+                   attempt: Callable[[], None] | None = None) -> RunResult:
     """Drive the load factor from 0 to 1 with adaptive steps.
 
     With a Newton scheme and ``solver.path = "auto"``, a load step that fails once damage
@@ -1034,12 +1035,15 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
         problem: The problem to solve.
         on_step: Called after each converged step (output is written there).
         log: Where progress lines go (rank 0 only).
+        attempt: Called (collectively) before every attempt at a step, converged or cut;
+            it may raise to end the run there (a signal: a failing step can take minutes
+            of cuts, longer than a batch system waits after its SIGTERM).
 
     Returns:
         How the run ended; every converged step has been passed to ``on_step``.
     """
     if problem.scene.control is not None:
-        return run_controlled_steps(problem, on_step, log)
+        return run_controlled_steps(problem, on_step, log, attempt)
     s = problem.scene.solver
     solver = MonolithicSolver(problem) if problem.monolithic else DisplacementSolver(problem)
     fixed_point = None if problem.newton else DamageFixedPoint(problem, solver)
@@ -1062,6 +1066,8 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     start = time.perf_counter()
     try:
         while lam < 1.0 - 1e-12:
+            if attempt is not None:
+                attempt()
             spent = _budget_spent(s, step, start)
             if spent:
                 result.converged = False
@@ -1189,7 +1195,8 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
 
 
 def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
-                         log: Callable[[str], None] = print) -> RunResult:
+                         log: Callable[[str], None] = print,
+                         attempt: Callable[[], None] | None = None) -> RunResult:
     """Drive the control quantity from 0 to ``control.value`` with adaptive steps.
 
     The counterpart of :func:`run_load_steps` under indirect displacement control: each
@@ -1224,6 +1231,8 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
     start = time.perf_counter()
     try:
         while c < final * (1 - 1e-12):
+            if attempt is not None:
+                attempt()
             target = min(final, c + dc)
             controlled.target = target - c if incremental else sign * target
             u_prev.copy(u_vec)

@@ -358,3 +358,27 @@ def test_more_ranks_than_cells(tmp_path):
 
     with meshio.xdmf.TimeSeriesReader(str(tmp_path / "p" / "fields.xdmf")) as r:
         assert r.num_steps == 3  # t = 0 and both steps
+
+
+@pytest.mark.serial
+def test_sigterm_to_mpirun_leaves_a_summary(tmp_path):
+    """mpirun passes SIGTERM on to its ranks and kills them a second later: the run stops
+    at an attempt's boundary and writes its summary (or, if the second runs out first, the
+    provisional one its signal handler wrote), which counts the steps of history.csv."""
+    out = tmp_path / "p"
+    command = ["mpirun", "-n", "2", sys.executable, "-m", "contactdamage", "run",
+               "block_tension", "--quiet", "--out", str(out),
+               "--set", "geometry.mesh_size=0.25", "--set", "loading.steps=5000",
+               "--set", "output.plots=false"]
+    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    _wait_rows(proc, out, 3)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    summary = json.loads((out / "summary.json").read_text())
+    rows = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
+    assert summary["converged"] is False
+    assert summary["reason"] == f"interrupted by SIGTERM at step {summary['steps']}"
+    assert len(rows) - 1 <= summary["steps"] <= len(rows)  # a row may land after the summary
+    _, steps = _read_series(out)
+    assert len(steps) >= summary["steps"]  # t = 0 and the completed steps at least

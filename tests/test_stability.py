@@ -208,13 +208,19 @@ def test_energy_balance_converges_with_the_step(shared_tmp):
     assert errors[1] < 0.35 * errors[0]
 
 
+@pytest.mark.serial
 def test_frictional_base_block_follows_its_softening(shared_tmp):
     """The built-in block on a frictional base, as a user runs it: Newton with
     dissipation-controlled steps follows the softening through its snap-backs (the
     shortening goes back) to the end of the travel, where the force is a few per cent of
     its peak (measured 1.4 %). Points held at a kink of the damage law stay within
     solver.kink_tolerance of their law. The energy balance tells a path from a jump (a jump
-    breaks it by 0.2 to 4.5); measured 1.8e-2 at worst over the 147 steps."""
+    breaks it by 0.2 to 4.5); measured 1.8e-2 at worst over the 147 steps.
+
+    Serial only: on 2 ranks the first dissipation-controlled step already lands elsewhere
+    within its tolerances (load factor 0.31167 against 0.31176, D_max 0.355 against
+    0.347), and past the peak the two paths part; one 2-rank run reached the end, one
+    stopped at 0.22 (docs/stability.md)."""
     scene = load_scene("block_compression_friction", ["output.fields=false",
                                                       "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "friction_block", quiet=True)

@@ -3,8 +3,9 @@
 Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr; an
 unusable or busy ``--out`` folder is ``error: --out: <reason>``), 3 a run that did not
 converge (its results up to the last converged step are on disk), 4 an unexpected error on
-some rank under MPI (one line from that rank; every rank is ended), 130 / 143 a run ended
-by SIGINT / SIGTERM after its last completed step (the summary says so).
+some rank under MPI (one line from that rank; every rank is ended), 5 results that could not
+be written (a full disk: one line; the steps written before stay readable), 130 / 143 a run
+ended by SIGINT / SIGTERM after its last completed step (the summary says so).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from contactdamage.scene import SceneError, builtin_scenes, load_scene
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CONVERGED = 3
 EXIT_INTERNAL = 4  # an unexpected error under MPI: every rank is ended
+EXIT_WRITE = 5  # the results could not be written (a full disk): the steps before are intact
 
 
 class _Parser(argparse.ArgumentParser):
@@ -101,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         from mpi4py import MPI
 
+        from contactdamage.output import ResultsWriteError
         from contactdamage.run import Interrupted, StopSignals, run_scene
 
         out = args.out or Path("results") / scene.name
@@ -111,6 +114,11 @@ def main(argv: list[str] | None = None) -> int:
             if MPI.COMM_WORLD.rank == 0:
                 sys.stderr.write(f"{err}: the completed steps and summary.json are in {out}\n")
             return err.exit_code
+        except ResultsWriteError as err:  # raised on every rank
+            if MPI.COMM_WORLD.rank == 0:
+                sys.stderr.write(f"error: --out: cannot write the results: {err.strerror}; "
+                                 f"the steps written before are readable in {out}\n")
+            return EXIT_WRITE
     except SceneError as err:
         if err.key != "--out" or _rank() == 0:  # every rank has it: one line
             sys.stderr.write(f"error: {err}\n")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
 import json
 import os
 import platform
@@ -58,6 +59,11 @@ def point_fields(problem: DamageProblem) -> dict[str, np.ndarray]:
     return fields
 
 
+class ResultsWriteError(OSError):
+    """The results could not be written (a full disk, an I/O error); the steps written
+    before are intact. Raised on every rank."""
+
+
 class ResultsWriter:
     """Writes the results contract of a run into one folder.
 
@@ -71,8 +77,10 @@ class ResultsWriter:
         self.problem = problem
         self.comm = problem.comm
         self.rank0 = self.comm.rank == 0
+        self.failed = None  # the I/O error that stopped the writing, if any
         scene = problem.scene
-        if self.rank0:
+
+        def start() -> None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / "scene.toml").write_text(to_toml(resolved_table(scene)) + "\n")
             self._history_file = open(self.out_dir / "history.csv", "w", newline="")
@@ -80,7 +88,8 @@ class ResultsWriter:
             self._history.writerow(HISTORY_COLUMNS + self._control_columns()
                                    + self._contact_columns())
             self._history_file.flush()
-        self.comm.barrier()
+
+        self._collective(start)
         msh = problem.mesh
         self._num_dofs = problem.num_dofs()  # for a summary written without collectives
         self._num_cells = msh.topology.index_map(msh.topology.dim).size_local
@@ -138,14 +147,31 @@ class ResultsWriter:
         """Quadrature-weighted cell means of point values, (num_cells_with_ghosts,)."""
         return values.reshape(-1, self.problem.nq) @ self._weights
 
+    def _collective(self, write) -> None:
+        """Run ``write()`` on rank 0 and raise :class:`ResultsWriteError` on every rank if
+        it met an I/O error (the other ranks would otherwise go on into a collective)."""
+        message = None
+        if self.rank0:
+            try:
+                write()
+            except OSError as err:
+                message = f"{err.strerror or err} ({err.filename or self.out_dir})"
+        message = self.comm.bcast(message, root=0)
+        if message is not None:
+            self.failed = message
+            raise ResultsWriteError(errno.EIO, message)
+
     def write_step(self, record: StepRecord) -> None:
         """Append one converged step to the history and, every ``output.every``, the fields."""
         contact_values = self._contact_values()
-        if self.rank0:
+
+        def row() -> None:
             self._history.writerow([getattr(record, c) for c in HISTORY_COLUMNS]
                                    + [record.control] * len(self._control_columns())
                                    + contact_values)
             self._history_file.flush()
+
+        self._collective(row)
         if not self.problem.scene.output.fields:
             return
         # Every step's fields are gathered, also between the ``output.every``-th ones: the
@@ -185,8 +211,7 @@ class ResultsWriter:
             return
         step, information, fields = self._pending
         self._pending = None
-        if self.rank0:
-            self.series.write_step(step, fields, information)
+        self._collective(lambda: self.series.write_step(step, fields, information))
         self.steps_written += 1
 
     def summary(self, result: RunResult, wall_time: float) -> dict:
@@ -260,13 +285,29 @@ class ResultsWriter:
     def finish(self, result: RunResult, wall_time: float) -> dict:
         """Close the files, write ``summary.json`` and the plots; returns the summary."""
         summary = self.summary(result, wall_time)
+        if self.failed is not None:  # the disk is full: keep what was written, add the summary
+            summary.update(converged=False, reason=f"stopped: the results could not be "
+                                                   f"written: {self.failed}")
+            if self.rank0:  # into the room xdmf.RESERVE_BYTES kept, if it is still there
+                try:
+                    self._history_file.close()
+                    partial = self.out_dir / ".summary.json.partial"
+                    partial.write_text(json.dumps(summary, indent=2) + "\n")
+                    os.replace(partial, self.out_dir / "summary.json")
+                except OSError:
+                    pass
+            self.comm.barrier()
+            return summary
         profile = self.profile()
         contact_nodes = self.contact_nodes()
         plot_data = self._gather_damage_map() if self.problem.scene.output.plots else None
         self._write_pending()  # the final state, whatever ``output.every`` says
-        if self.rank0:
+
+        def files() -> None:
             self._history_file.close()
-            (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+            partial = self.out_dir / ".summary.json.partial"  # never a truncated summary
+            partial.write_text(json.dumps(summary, indent=2) + "\n")
+            os.replace(partial, self.out_dir / "summary.json")
             if profile is not None:
                 np.savetxt(self.out_dir / "profile.csv", np.column_stack(list(profile.values())),
                            delimiter=",", header=",".join(profile), comments="")
@@ -280,6 +321,8 @@ class ResultsWriter:
 
                 plots.force_displacement(result.history, self.out_dir / "force_displacement.png")
                 plots.damage_map(*plot_data, self.out_dir / "damage.png")
+
+        self._collective(files)
         self.comm.barrier()
         return summary
 

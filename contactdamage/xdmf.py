@@ -26,7 +26,9 @@ never rewritten; the XML, a few hundred bytes per field and step, is.
 
 from __future__ import annotations
 
+import errno
 import os
+import shutil
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -137,6 +139,11 @@ class GlobalOrder:
         return function.x.array.reshape(-1, block)[node_dofs]
 
 
+# Room kept free on the results' disk beyond a step's own data: history.csv, summary.json
+# and the plots of the end of the run must still fit after the last step (bytes).
+RESERVE_BYTES = 2 ** 18
+
+
 class TimeSeriesFile:
     """The XDMF 3 + HDF5 files of one time series; used on rank 0 only.
 
@@ -190,6 +197,7 @@ class TimeSeriesFile:
         Raises:
             ValueError: ``step`` does not increase, or a field's shape does not fit its
                 center.
+            OSError: The disk cannot take the step (nothing of it is written then).
         """
         if self.steps and step <= self.steps[-1]:
             raise ValueError(f"step {step} written after step {self.steps[-1]}")
@@ -202,6 +210,14 @@ class TimeSeriesFile:
                 raise ValueError(f"{name}: shape {values.shape} does not fit {center} data "
                                  f"({self.num_nodes} nodes, {self.num_cells} cells)")
             checked.append((name, center, values))
+        # A disk that cannot take the step is found before the file is touched: HDF5 reports
+        # a full disk only as ignored errors, and the step's datasets would be broken.
+        need = sum(v.nbytes for _, _, v in checked) + 2 * self.path.stat().st_size \
+            + 4096 * (len(checked) + 1) + RESERVE_BYTES
+        free = shutil.disk_usage(self.path.parent).free
+        if free < need:
+            raise OSError(errno.ENOSPC, f"no space left on the device for step {step} "
+                                        f"({need} bytes needed, {free} free)", str(self.path))
         h5 = self.h5_path.name
         attributes = []
         with self._h5py.File(self.h5_path, "a") as f:

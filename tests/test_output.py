@@ -382,3 +382,30 @@ def test_sigterm_to_mpirun_leaves_a_summary(tmp_path):
     assert len(rows) - 1 <= summary["steps"] <= len(rows)  # a row may land after the summary
     _, steps = _read_series(out)
     assert len(steps) >= summary["steps"]  # t = 0 and the completed steps at least
+
+
+@pytest.mark.serial
+def test_full_disk_is_one_line_and_keeps_the_steps(tmp_path, capsys):
+    """A results folder on a 1.5 MB tmpfs that fills up mid-run: exit 5 and one line, every
+    step written before readable by meshio, and a summary saying why."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1500k", "tmpfs", str(disk)],
+                             capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        out = disk / "r"
+        code = cli.main(["run", "block_tension", "--quiet", "--out", str(out), "--set",
+                         "geometry.mesh_size=0.1", "--set", "loading.steps=50"])
+        err = capsys.readouterr().err.strip()
+        assert code == cli.EXIT_WRITE, err
+        assert len(err.splitlines()) == 1 and err.startswith("error: --out: cannot write"), err
+        assert "no space left" in err
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["converged"] is False and "could not be written" in summary["reason"]
+        _, steps = _read_series(out)
+        rows = np.genfromtxt(out / "history.csv", delimiter=",", names=True)
+        assert 5 < len(steps) <= len(rows) + 1 < 51  # it stopped part way
+    finally:
+        subprocess.run(["umount", str(disk)], check=False)

@@ -15,7 +15,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from contactdamage.scene import SceneError, builtin_scenes, load_scene
+from contactdamage.scene import SceneError, builtin_scenes, load_scene, one_line
 
 EXIT_BAD_INPUT = 2
 EXIT_NOT_CONVERGED = 3
@@ -71,9 +71,7 @@ def _abort_other_ranks(err: Exception) -> None:
     comm = MPI.COMM_WORLD
     if comm.size == 1:
         return
-    message = " ".join(str(err).split())
-    message = message if len(message) <= 300 else message[:297] + "..."
-    sys.stderr.write(f"error: rank {comm.rank}: {type(err).__name__}: {message}\n")
+    sys.stderr.write(f"error: rank {comm.rank}: {type(err).__name__}: {one_line(err, 300)}\n")
     sys.stderr.flush()
     comm.Abort(EXIT_INTERNAL)
 

@@ -429,7 +429,6 @@ class CyclingPoints:
     def __init__(self, n: int, tolerance: float, cap: np.ndarray | None = None):
         self.tolerance = tolerance
         self.cap = np.ones(n) if cap is None else np.asarray(cap, dtype=float)
-        self._floor = np.zeros(n)  # the committed damage, at the last hold()
         self.flips = np.zeros(n, dtype=np.int64)
         self.held = np.zeros(n, dtype=bool)
         self.value = np.zeros(n)  # the damage a held point is held at
@@ -455,7 +454,6 @@ class CyclingPoints:
         """Count the flips of ``trial``, hold the cycling points and write their held
         damage into ``trial.D`` (in place). Returns the held mask."""
         self.free[:] = trial.D
-        self._floor = committed.D
         grows = trial.D > committed.D  # update() never lowers D
         if self._grows is not None:
             self.flips += grows != self._grows
@@ -473,8 +471,9 @@ class CyclingPoints:
         trial.D[held] = self.value[held]
         return held
 
-    def settle(self) -> None:
-        """After a solve, move each held value towards a root of its gap to the law.
+    def settle(self, committed: MazarsState) -> None:
+        """After a solve, move each held value towards a root of its gap to the law (never
+        below the committed damage: D does not decrease).
 
         Per held point the gap g(v) = law - v is a scalar function of its held value v
         (through the solve). The first move is the fixed point v + g, then secant steps on
@@ -496,7 +495,7 @@ class CyclingPoints:
         low, high = np.fmin(pos, neg), np.fmax(pos, neg)
         outside = bracketed & ((new <= low) | (new >= high))
         new[outside] = 0.5 * (low[outside] + high[outside])
-        self.value[held] = np.clip(new, self._floor[held], self.cap[held])
+        self.value[held] = np.clip(new, committed.D[held], self.cap[held])
 
 
 def elastic_stress(eps3: np.ndarray, params: MazarsParameters) -> np.ndarray:

@@ -217,8 +217,7 @@ class ResultsWriter:
     def summary(self, result: RunResult, wall_time: float) -> dict:
         """The ``summary.json`` content (identical on every rank)."""
         p = self.problem
-        owned = p.mesh.topology.index_map(p.mesh.topology.dim).size_local * p.nq
-        fields = {k: v[:owned] for k, v in point_fields(p).items()}
+        fields = {k: v[:p.num_owned_points] for k, v in point_fields(p).items()}
 
         def gmax(values: np.ndarray) -> float:
             return self.comm.allreduce(float(np.max(values, initial=-np.inf)), op=MPI.MAX)
@@ -278,6 +277,10 @@ class ResultsWriter:
             "peak_force": max((abs(r.force) for r in history), default=0.0),
             "num_dofs": self._num_dofs, "mpi_size": self.comm.size, "wall_time_s": wall_time,
         }
+        self._write_summary(summary)
+
+    def _write_summary(self, summary: dict) -> None:
+        """Rank 0: replace ``summary.json`` atomically (never a truncated one)."""
         partial = self.out_dir / ".summary.json.partial"
         partial.write_text(json.dumps(summary, indent=2) + "\n")
         os.replace(partial, self.out_dir / "summary.json")
@@ -291,9 +294,7 @@ class ResultsWriter:
             if self.rank0:  # into the room xdmf.RESERVE_BYTES kept, if it is still there
                 try:
                     self._history_file.close()
-                    partial = self.out_dir / ".summary.json.partial"
-                    partial.write_text(json.dumps(summary, indent=2) + "\n")
-                    os.replace(partial, self.out_dir / "summary.json")
+                    self._write_summary(summary)
                 except OSError:
                     pass
             self.comm.barrier()
@@ -305,9 +306,7 @@ class ResultsWriter:
 
         def files() -> None:
             self._history_file.close()
-            partial = self.out_dir / ".summary.json.partial"  # never a truncated summary
-            partial.write_text(json.dumps(summary, indent=2) + "\n")
-            os.replace(partial, self.out_dir / "summary.json")
+            self._write_summary(summary)
             if profile is not None:
                 np.savetxt(self.out_dir / "profile.csv", np.column_stack(list(profile.values())),
                            delimiter=",", header=",".join(profile), comments="")

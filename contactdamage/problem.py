@@ -83,6 +83,8 @@ class DamageProblem:
 
         self.bodies = self._locate_bodies()
         num_points = compat.num_cells_with_ghosts(msh) * self.nq
+        # The owned cells come first: their points are the first num_owned_points.
+        self.num_owned_points = msh.topology.index_map(msh.topology.dim).size_local * self.nq
         self.committed = mazars.MazarsState.initial(num_points, next(iter(self.bodies)).params)
         for b in self.bodies:  # each body starts at its own threshold, not the first body's
             self.committed.kappa[b.points] = b.params.kappa0
@@ -237,7 +239,7 @@ class DamageProblem:
             eps3 = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
             self.eps_eq[b.points] = mazars.equivalent_strain(eps3)
         driving = self.driving_strain()
-        owned = self.mesh.topology.index_map(self.mesh.topology.dim).size_local * self.nq
+        owned = self.num_owned_points
         points = [b.points[b.points < owned] for b in self.bodies
                   if not isinstance(b.params, ElasticParameters)]
         return driving[np.concatenate(points)] if points else np.zeros(0)
@@ -459,13 +461,13 @@ class DamageProblem:
         :class:`mazars.CyclingPoints`), at the last damage update."""
         if not self.newton:
             return 0, 0.0
-        owned = self.mesh.topology.index_map(self.mesh.topology.dim).size_local * self.nq
-        count = self.comm.allreduce(int(self.cycling.held[:owned].sum()), op=MPI.SUM)
+        held = self.cycling.held[:self.num_owned_points]
+        count = self.comm.allreduce(int(held.sum()), op=MPI.SUM)
         return count, self.comm.allreduce(self.cycling.gap(), op=MPI.MAX)
 
     def settle_held_points(self) -> None:
         """After a converged solve: hold the held points at what their law gives there."""
-        self.cycling.settle()
+        self.cycling.settle(self.committed)
 
     def driving_strain(self) -> np.ndarray:
         """The strain that drives damage: eps_eq itself, or its nonlocal average."""

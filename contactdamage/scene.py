@@ -36,7 +36,7 @@ class SceneError(ValueError):
     """
 
     def __init__(self, key: str, reason: str):
-        key, reason = _one_line(key, MAX_KEY_CHARS), _one_line(reason, MAX_REASON_CHARS)
+        key, reason = one_line(key, MAX_KEY_CHARS), one_line(reason, MAX_REASON_CHARS)
         super().__init__(f"{key}: {reason}")
         self.key = key
         self.reason = reason
@@ -47,7 +47,7 @@ MAX_REASON_CHARS = 400
 MAX_VALUE_CHARS = 80
 
 
-def _one_line(text: str, limit: int) -> str:
+def one_line(text: str, limit: int) -> str:
     """``text`` on one line (runs of whitespace made one space), cut to ``limit``."""
     text = " ".join(str(text).split())
     return text if len(text) <= limit else text[: limit - 3] + "..."

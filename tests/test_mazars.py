@@ -641,6 +641,6 @@ def _check_settles(f, solution):
         guard.hold(trial, committed)
         if guard.gap() <= 1e-6:
             break
-        guard.settle()
+        guard.settle(committed)
     assert guard.gap() <= 1e-6
     assert guard.value[0] == pytest.approx(solution, abs=1e-6)

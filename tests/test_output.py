@@ -144,9 +144,9 @@ def test_serial_and_parallel_files_are_the_same(tmp_path):
                                            atol=1e-9 * max(scale, 1e-300), err_msg=name)
 
 
-def _start(out, *overrides):
-    """A long run (many small steps) in a subprocess, and a wait for its first rows."""
-    command = [sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
+def _start(out, *overrides, launcher: tuple[str, ...] = ()):
+    """A long run (many small steps) in a subprocess (under ``launcher``, e.g. mpirun)."""
+    command = [*launcher, sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
                "--out", str(out), "--set", "geometry.mesh_size=0.25",
                "--set", "loading.steps=5000", "--set", "output.plots=false",
                *[a for s in overrides for a in ("--set", s)]]
@@ -366,12 +366,7 @@ def test_sigterm_to_mpirun_leaves_a_summary(tmp_path):
     at an attempt's boundary and writes its summary (or, if the second runs out first, the
     provisional one its signal handler wrote), which counts the steps of history.csv."""
     out = tmp_path / "p"
-    command = ["mpirun", "-n", "2", sys.executable, "-m", "contactdamage", "run",
-               "block_tension", "--quiet", "--out", str(out),
-               "--set", "geometry.mesh_size=0.25", "--set", "loading.steps=5000",
-               "--set", "output.plots=false"]
-    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = _start(out, launcher=("mpirun", "-n", "2"))
     _wait_rows(proc, out, 3)
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=60)

@@ -80,6 +80,7 @@ studies: setup
 
 bench: setup
 	$(PY) benchmarks/run.py
+	$(PY) benchmarks/output_cost.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

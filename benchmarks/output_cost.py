@@ -1,7 +1,7 @@
 """Benchmark: cost of writing the results of one step, for runs of 10, 100 and 1000 steps.
 
 Times ``ResultsWriter.write_step`` (history row, cell means, gathers, ``fields.h5`` append,
-``fields.xdmf`` replacement) on a real problem whose state is left as it is (no solve:
+``fields.xdmf`` append) on a real problem whose state is left as it is (no solve:
 only the output is measured), and separately the file part (``TimeSeriesFile.write_step``).
 The first and the last ten steps of each run tell whether the cost grows with the number of
 steps. Writes ``benchmarks/results/output_cost.md``; not a test.
@@ -83,7 +83,7 @@ if comm.rank == 0:
     lines = [f"# Output cost per step (block, {num_cells} cells, 13 fields, "
              f"{comm.size} rank(s))", "",
              "`write_step`: history row, cell means, gathers and files; `files`: the "
-             "`fields.h5` append and the `fields.xdmf` replacement alone. Milliseconds.", "",
+             "`fields.h5` append and the `fields.xdmf` append alone. Milliseconds.", "",
              "| steps | write_step, first 10 | write_step, last 10 | write_step, mean "
              "| files, first 10 | files, last 10 | fields.h5 (MB) | fields.xdmf (MB) |",
              "|---|---|---|---|---|---|---|---|"]

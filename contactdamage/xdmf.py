@@ -17,11 +17,17 @@ Layout written here (see docs/scenes.md, "What a run writes")::
 Nodes are in the order of the input mesh's nodes and cells in the order of its cells (both
 as gmsh gave them to DOLFINx), so a serial and a parallel run write the same file.
 
-Kill-safety: a step's datasets are appended to the ``.h5`` and the file closed (which
-flushes it) before the XML is replaced atomically (``fields.xdmf.tmp`` then
-``os.replace``), so the XML only ever names complete datasets. The ``.h5`` is open only
-while a step is written: ParaView can open the results during the run. Old steps' data is
-never rewritten; the XML, a few hundred bytes per field and step, is.
+Kill-safety and cost: a step's datasets are appended to the ``.h5`` and the file closed
+(which flushes it) before the XML names them, so the XML only ever names complete datasets.
+The XML is created whole (``fields.xdmf.tmp`` then ``os.replace``) and then grows in place:
+each step is one ``pwrite`` of the step's grid followed by the closing tags, over the old
+closing tags. A catchable signal (SIGINT, SIGTERM) never lands inside that system call, so
+the file is always whole; SIGKILL can cut it only if it arrives during those few
+microseconds and the write spans a page boundary (:func:`repair` then cuts it back to its
+last whole step). A step therefore costs the same at step 1000 as at step 10
+(``benchmarks/output_cost.py``); rewriting the XML whole at every step cost 5 ms per step
+at 1000 steps and grew with them. The ``.h5`` is open only while a step is written:
+ParaView can open the results during the run. Old steps' data is never rewritten.
 """
 
 from __future__ import annotations
@@ -179,9 +185,12 @@ class TimeSeriesFile:
             f'        <DataItem Dimensions="{len(points)} {points.shape[1]}" NumberType="Float" '
             f'Precision="8" Format="HDF">{h5}:/Mesh/geometry</DataItem>\n'
             f'      </Geometry>\n')
-        self._grids: list[str] = []
         self.steps: list[int] = []
-        self._write_xml()
+        # Create the XML whole, then keep where its closing tags start: each step goes there.
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_bytes(_HEAD + _TAIL)
+        os.replace(tmp, self.path)
+        self._tail_offset = len(_HEAD)
 
     def write_step(self, step: int, fields: list[tuple[str, str, np.ndarray]],
                    information: dict[str, float]) -> None:
@@ -212,8 +221,8 @@ class TimeSeriesFile:
             checked.append((name, center, values))
         # A disk that cannot take the step is found before the file is touched: HDF5 reports
         # a full disk only as ignored errors, and the step's datasets would be broken.
-        need = sum(v.nbytes for _, _, v in checked) + 2 * self.path.stat().st_size \
-            + 4096 * (len(checked) + 1) + RESERVE_BYTES
+        need = sum(v.nbytes for _, _, v in checked) + 4096 * (len(checked) + 2) \
+            + RESERVE_BYTES
         free = shutil.disk_usage(self.path.parent).free
         if free < need:
             raise OSError(errno.ENOSPC, f"no space left on the device for step {step} "
@@ -238,19 +247,48 @@ class TimeSeriesFile:
             f.flush()
         info = "".join(f'      <Information Name={quoteattr(k)} Value="{float(v)!r}"/>\n'
                        for k, v in information.items())
-        self._grids.append(f'    <Grid Name="step_{step}" GridType="Uniform">\n'
-                           f'      <Time Value="{step}"/>\n{info}{self._mesh_xml}'
-                           f'{"".join(attributes)}    </Grid>\n')
+        grid = (f'    <Grid Name="step_{step}" GridType="Uniform">\n'
+                f'      <Time Value="{step}"/>\n{info}{self._mesh_xml}'
+                f'{"".join(attributes)}    </Grid>\n').encode()
+        # One system call writes the grid and the closing tags over the old closing tags.
+        fd = os.open(self.path, os.O_WRONLY)
+        try:
+            written = os.pwrite(fd, grid + _TAIL, self._tail_offset)
+        finally:
+            os.close(fd)
+        if written != len(grid) + len(_TAIL):
+            raise OSError(errno.EIO, f"short write of step {step} to the XML", str(self.path))
+        self._tail_offset += len(grid)
         self.steps.append(step)
-        self._write_xml()
 
-    def _write_xml(self) -> None:
-        """Replace the XML atomically: a reader (or a kill) sees the old or the new one."""
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        with open(tmp, "w") as f:
-            f.write('<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'
-                    '  <Grid Name="TimeSeries" GridType="Collection" '
-                    'CollectionType="Temporal">\n')
-            f.writelines(self._grids)
-            f.write("  </Grid>\n  </Domain>\n</Xdmf>\n")
-        os.replace(tmp, self.path)
+
+_HEAD = (b'<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'
+         b'  <Grid Name="TimeSeries" GridType="Collection" CollectionType="Temporal">\n')
+_TAIL = b"  </Grid>\n  </Domain>\n</Xdmf>\n"
+_GRID_END = b"    </Grid>\n"
+
+
+def repair(path: str | Path) -> int:
+    """Cut an XML that a SIGKILL left in the middle of a step back to its whole steps.
+
+    Args:
+        path: The ``fields.xdmf`` file.
+
+    Returns:
+        The number of bytes cut (0 if the file was whole).
+
+    Raises:
+        ValueError: The file is not one that :class:`TimeSeriesFile` wrote.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    if data.endswith(_TAIL):
+        return 0
+    if not data.startswith(_HEAD):
+        raise ValueError(f"{path}: not a fields.xdmf written by contactdamage")
+    end = data.rfind(_GRID_END)
+    keep = end + len(_GRID_END) if end >= len(_HEAD) else len(_HEAD)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data[:keep] + _TAIL)
+    os.replace(tmp, path)
+    return len(data) - keep

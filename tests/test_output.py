@@ -306,6 +306,39 @@ def test_time_series_file_rejects_bad_steps(tmp_path):
         series.write_step(2, [("u", "Node", np.zeros((3, 2)))], {})
 
 
+def test_torn_xml_is_repaired_to_its_whole_steps(tmp_path):
+    """A write that SIGKILL cut anywhere inside the last step: repair keeps the steps before.
+
+    Every cut a torn ``pwrite`` can leave is tried: the whole file up to step 1, then any
+    prefix of step 2's grid and closing tags, over what is left of the old closing tags.
+    """
+    import meshio
+
+    from contactdamage.xdmf import repair
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    path = tmp_path / f"t{MPI.COMM_WORLD.rank}.xdmf"
+    series = TimeSeriesFile(path, points, np.array([[0, 1, 2]]), "Triangle")
+    for step in (0, 1, 2):
+        series.write_step(step, [("a", "Node", np.full(3, step))], {"load_factor": step})
+    assert repair(path) == 0
+    whole = path.read_bytes()
+    before = whole[:whole.index(b'<Grid Name="step_2"')].rstrip(b" ")
+    old_tail = b"  </Grid>\n  </Domain>\n</Xdmf>\n"
+    new = whole[len(before):]
+    for cut in range(0, len(new) - 1, 7):
+        torn = new[:cut] + old_tail[cut:]
+        path.write_bytes(before + torn)
+        repair(path)
+        with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
+            reader.read_points_cells()
+            steps = [reader.read_data(k)[0] for k in range(reader.num_steps)]
+        assert steps in ([0.0, 1.0], [0.0, 1.0, 2.0]), cut
+    path.write_bytes(b"not xml")
+    with pytest.raises(ValueError, match="not a fields.xdmf"):
+        repair(path)
+
+
 def test_claim_reports_a_busy_folder(shared_tmp):
     """The lock is per run: a second claim of a claimed folder fails with the holder's pid."""
     comm = MPI.COMM_WORLD

@@ -86,11 +86,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         scene = load_scene(args.scene, args.overrides)
-        if args.command == "check":  # and the names and points against the gmsh mesh
+        if args.command == "check":  # the names against the gmsh mesh, then as a run would
+            from mpi4py import MPI
+
             from contactdamage.geometry import check_names
+            from contactdamage.run import check_scene
 
             check_names(scene)
-            print(f"{scene.name}: ok")
+            check_scene(scene, MPI.COMM_WORLD)
+            if _rank() == 0:
+                print(f"{scene.name}: ok")
             return 0
         if args.command == "mesh":
             from contactdamage.geometry import write_msh
@@ -118,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
                                  f"the steps written before are readable in {out}\n")
             return EXIT_WRITE
     except SceneError as err:
-        if err.key != "--out" or _rank() == 0:  # every rank has it: one line
+        if _rank() == 0:  # every rank has it (collective checks): printed once
             sys.stderr.write(f"error: {err}\n")
         return EXIT_BAD_INPUT
     except Exception as err:

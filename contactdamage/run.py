@@ -14,6 +14,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.problem import DamageProblem
 from contactdamage.results_folder import ResultsFolder
+from contactdamage.rigid_modes import check_problem
 from contactdamage.scene import Scene, SceneError
 from contactdamage.solver import RunResult, StepRecord, run_load_steps
 
@@ -30,6 +31,7 @@ class Interrupted(Exception):
         self.signum = signum
         self.step = step
         self.signal_name = signal.Signals(signum).name
+        self.step_cuts = 0  # set by the solver it interrupts
         super().__init__(f"interrupted by {self.signal_name} at step {step}")
 
     @property
@@ -94,6 +96,23 @@ class StopSignals:
             raise Interrupted(signum, step)
 
 
+def check_scene(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
+    """Build a scene's mesh and problem and check it as a run would, without running it.
+
+    Collective.
+
+    Raises:
+        SceneError: The first problem a run would find (names, points, overlaps, a body
+            that nothing holds).
+    """
+    logging.disable(logging.INFO)  # as run_scene: the JIT build logs every compiler call
+    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
+    try:
+        check_problem(problem)
+    finally:
+        problem.destroy()
+
+
 def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
               quiet: bool = False, stop: StopSignals | None = None) -> dict:
     """Mesh, solve and write a scene.
@@ -128,6 +147,7 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
             stop.rearm()
         problem = DamageProblem(scene, mesh_data)
         try:
+            check_problem(problem)  # a scene held by nothing: MUMPS would solve it quietly
             folder.prepare()  # the scene fits its mesh: now clear the folder
         except SceneError:
             problem.destroy()
@@ -154,7 +174,8 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
             result = run_load_steps(problem, on_step, log, attempt)
         except Interrupted as err:
             interrupted = err
-            result = RunResult(converged=False, reason=str(err), history=records)
+            result = RunResult(converged=False, reason=str(err), history=records,
+                               cuts=err.step_cuts)
         finally:
             if result is None:  # an exception escaped: still close the files that hold the steps
                 result = RunResult(converged=False, reason="interrupted by an error",

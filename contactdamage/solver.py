@@ -974,6 +974,13 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
             "(indirect control, a [control] section, can; docs/solver.md)")
 
 
+def _count_cuts(err: Exception, total_cuts: int) -> None:
+    """Tell an exception that ends a run early (a signal) how many steps were cut, for its
+    summary; exceptions without a ``step_cuts`` attribute are left alone."""
+    if hasattr(err, "step_cuts"):
+        err.step_cuts = total_cuts
+
+
 def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) -> str:
     """Why a failed step is not cut again ("" to cut it): too many cuts in a row, or the
     halved step (``size`` is its current fraction of the nominal step) would fall below
@@ -1126,7 +1133,6 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     log(f"  {failure}; dissipation control from here, {dtau:.4g} J/m a step")
                     continue
                 cuts_in_a_row += 1
-                total_cuts += 1
                 size = dtau / max(dtau_increment, dtau) if controlled else dlam / nominal
                 how = _give_up(size, cuts_in_a_row, total_cuts, s.max_step_cuts)
                 if how:
@@ -1135,6 +1141,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                                      f"step from load factor {lam:.6g} failed {how}: {failure}"
                                      f"{'' if controlled else _snap_back_hint(result.history)}")
                     break
+                total_cuts += 1  # the cuts made, not the failure that ends the run
                 if controlled:
                     dtau /= 2
                     log(f"  cut: {failure}; retrying with dissipation {dtau:.4g} J/m")
@@ -1181,6 +1188,9 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                 f"D_max {record.D_max:.4f}  F {record.force:.5e} N  "
                 f"t {record.wall_time_s:7.2f} s{'  (dissipation control)' if controlled else ''}")
             on_step(record)
+    except Exception as err:
+        _count_cuts(err, total_cuts)
+        raise
     finally:
         result.cuts = total_cuts
         if fixed_point is not None:
@@ -1250,12 +1260,12 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 _restore(problem, u_prev)
                 problem.set_load(lam)
                 cuts_in_a_row += 1
-                total_cuts += 1
                 how = _give_up(dc / nominal, cuts_in_a_row, total_cuts, s.max_step_cuts)
                 if how:
                     result.converged = False
                     result.reason = f"control step to {sign * target:.6g} failed {how}: {failure}"
                     break
+                total_cuts += 1  # the cuts made, not the failure that ends the run
                 dc /= 2
                 log(f"  cut: {failure}; retrying with control increment {dc:.4g}")
                 continue
@@ -1292,6 +1302,9 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             else:
                 continue
             break
+    except Exception as err:
+        _count_cuts(err, total_cuts)
+        raise
     finally:
         result.cuts = total_cuts
         fixed_point.destroy()

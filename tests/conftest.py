@@ -36,3 +36,17 @@ def shared_tmp():
     comm.barrier()
     if comm.rank == 0:
         shutil.rmtree(path, ignore_errors=True)
+
+
+def stderr_once(capsys) -> str:
+    """What a command printed on stderr, as rank 0 printed it, on every rank.
+
+    Collective. An error is printed once, by rank 0: fails (on every rank, so that no rank
+    is left waiting in a collective) if another rank printed anything.
+    """
+    comm = MPI.COMM_WORLD
+    err = capsys.readouterr().err
+    quiet = comm.allreduce(comm.rank == 0 or err == "", op=MPI.LAND)
+    text = comm.bcast(err, root=0)
+    assert quiet, f"rank {comm.rank} printed {err!r} beside rank 0's {text!r}"
+    return text

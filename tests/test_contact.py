@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import stderr_once
 from jacobian_check import damage_and_direction, probed_fd_error
 
 from mpi4py import MPI
@@ -274,7 +275,7 @@ def test_bad_contact_entry_gives_one_line_error(tmp_path, capsys, old, new, expe
     path = tmp_path / "scene.toml"
     path.write_text(text.replace(old, new))
     code = cli.main(["check", str(path)])
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err
@@ -284,7 +285,7 @@ def test_contact_must_be_an_array(tmp_path, capsys):
     path = tmp_path / "scene.toml"
     path.write_text("contact = 3\n" + BLOCK.split("[[contact]]")[0])
     assert cli.main(["check", str(path)]) == cli.EXIT_BAD_INPUT
-    assert capsys.readouterr().err.startswith("error: contact: expected an array of tables")
+    assert stderr_once(capsys).startswith("error: contact: expected an array of tables")
 
 
 @pytest.mark.parametrize("old, new, expected", [
@@ -299,7 +300,7 @@ def test_mesh_level_contact_errors(tmp_path, capsys, old, new, expected):
     path.write_text(BLOCK.replace(old, new))
     out = tmp_path / "out"
     code = cli.main(["run", str(path), "--out", str(out), "--quiet"])
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err

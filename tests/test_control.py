@@ -23,6 +23,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from conftest import stderr_once
 
 from mpi4py import MPI
 
@@ -230,7 +231,7 @@ def test_bad_control_is_one_line_error(tmp_path, capsys, change, expected):
     path = tmp_path / "scene.toml"
     path.write_text(load_text() + "\n" + text + "\n")
     assert cli.main(["check", str(path)]) == cli.EXIT_BAD_INPUT
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err
 
@@ -244,7 +245,7 @@ def test_control_needs_a_following_load_and_the_staggered_scheme(tmp_path, capsy
     path = tmp_path / "scene.toml"
     path.write_text(load_text() + '\n[control]\nkind = "strain"\nvalue = 1e-3\n')
     assert cli.main(["check", str(path), "--set", override]) == cli.EXIT_BAD_INPUT
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert err.startswith(f"error: {expected}"), err
     assert len(err.splitlines()) == 1, err
     assert cli.main(["check", str(path)]) == 0
@@ -262,6 +263,9 @@ preset = "tension"
 [[supports]]
 group = "bottom"
 fix = ["y"]
+[[supports]]
+point = [0.0, 0.0]
+fix = ["x"]
 [loading]
 kind = "displacement"
 value = 1e-4

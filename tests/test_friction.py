@@ -5,6 +5,7 @@ The same tests run serially and under ``mpirun -n 2``.
 
 import numpy as np
 import pytest
+from conftest import stderr_once
 from jacobian_check import damage_and_direction, probed_fd_error
 from test_contact import BLOCK, _with, block_scene, circle_state, solved
 
@@ -164,6 +165,6 @@ def test_bad_two_stage_keys_give_one_line_error(tmp_path, capsys, addition, expe
     path = tmp_path / "scene.toml"
     path.write_text(BLOCK.replace(section + "\n", addition + "\n", 1))
     assert cli.main(["check", str(path)]) == cli.EXIT_BAD_INPUT
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err

@@ -644,3 +644,21 @@ def _check_settles(f, solution):
         guard.settle(committed)
     assert guard.gap() <= 1e-6
     assert guard.value[0] == pytest.approx(solution, abs=1e-6)
+
+
+def test_closed_form_principal_values_match_eigvalsh():
+    """Plane strains take the closed form; it gives eigvalsh's values to rounding, also with
+    eps_zz below, between and above the in-plane pair, repeated values and pure shear."""
+    rng = np.random.default_rng(7)
+    eps = rng.normal(size=(2000, 2, 2)) * 1e-4
+    eps[:5] = [[[1e-4, 0], [0, 1e-4]], [[0, 2e-4], [2e-4, 0]], [[0, 0], [0, 0]],
+               [[-1e-4, 3e-5], [3e-5, -1e-4]], [[2e-4, 0], [0, -2e-4]]]
+    for state in ("plane_stress", "plane_strain"):
+        eps3 = mazars.full_strain(eps, 0.2, state)
+        expected = np.linalg.eigvalsh(0.5 * (eps3 + np.swapaxes(eps3, 1, 2)))
+        np.testing.assert_allclose(mazars._principal_values(eps3), expected, rtol=0,
+                                   atol=1e-15 * 1e-4)
+    eps3 = mazars.full_strain(rng.normal(size=(50, 3, 3)) * 1e-4, 0.2, "3d")  # xz, yz shear
+    np.testing.assert_allclose(mazars._principal_values(eps3),
+                               np.linalg.eigvalsh(0.5 * (eps3 + np.swapaxes(eps3, 1, 2))),
+                               rtol=0, atol=1e-15 * 1e-4)

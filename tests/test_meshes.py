@@ -4,6 +4,7 @@
 from pathlib import Path
 
 import pytest
+from conftest import stderr_once
 
 from mpi4py import MPI
 
@@ -55,5 +56,5 @@ def test_mesh_command_reports_bad_input(tmp_path, capsys):
     code = cli.main(["mesh", "eccentric_blocks", "--set", "geometry.mesh_size=-1",
                      "--out", str(tmp_path / "x.msh")])
     assert code == cli.EXIT_BAD_INPUT
-    assert capsys.readouterr().err.startswith("error: geometry.mesh_size: must be > 0")
+    assert stderr_once(capsys).startswith("error: geometry.mesh_size: must be > 0")
     assert not (tmp_path / "x.msh").exists()

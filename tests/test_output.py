@@ -215,6 +215,46 @@ def test_signal_ends_the_run_with_a_summary(tmp_path, signum, code):
 
 
 @pytest.mark.serial
+class _StopAtAttempt:
+    """A stand-in for StopSignals that "receives" SIGTERM before the n-th attempt of a step."""
+
+    def __init__(self, attempt: int):
+        self.attempts, self.last, self.on_signal = attempt, 0, None
+
+    def rearm(self) -> None:
+        pass
+
+    def check(self, comm, step: int) -> None:
+        from contactdamage.run import Interrupted
+
+        self.attempts -= 1
+        if self.attempts < 0:
+            raise Interrupted(signal.SIGTERM, step)
+
+
+def test_an_interrupted_summary_counts_the_step_cuts(tmp_path):
+    """A block pushed up by a circle with one Newton iteration allowed: every attempt fails
+    (the active set needs more) and is cut; interrupted before the 4th attempt, the summary
+    says 3 cuts and 0 steps. Left to run, it gives up after ``max_step_cuts`` = 6 cuts and
+    says 6."""
+    from test_contact import block_scene
+
+    from contactdamage.run import Interrupted
+
+    scene = block_scene(["solver.snes_max_it=1", "output.fields=false", "output.plots=false",
+                         'contact.0.obstacle="circle"', "contact.0.centre=[0.5, -2.0]",
+                         "contact.0.radius=2.0", "geometry.mesh_size=0.1",
+                         'geometry.cell="triangle"'])
+    out = tmp_path / "cut"
+    with pytest.raises(Interrupted, match="interrupted by SIGTERM at step 0"):
+        run_scene(scene, out, MPI.COMM_WORLD, quiet=True, stop=_StopAtAttempt(1 + 3))
+    summary = json.loads((out / "summary.json").read_text())
+    assert (summary["steps"], summary["step_cuts"], summary["converged"]) == (0, 3, False)
+    summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=True)
+    assert (summary["steps"], summary["step_cuts"], summary["converged"]) == (0, 6, False)
+    assert "failed after 6 cuts" in summary["reason"]
+
+
 def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, capsys):
     """The folder of a live run is locked: a second run exits 2 with one line naming the
     first run's pid, before it meshes, and leaves the first run's files alone."""

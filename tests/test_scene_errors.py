@@ -9,6 +9,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import stderr_once
+
+from mpi4py import MPI
 
 from contactdamage import cli
 from contactdamage.scene import load_scene, resolved_table, scene_from_dict, to_toml
@@ -23,6 +26,9 @@ preset = "compression"
 [[supports]]
 group = "bottom"
 fix = ["y"]
+[[supports]]
+point = [0.0, 0.0]
+fix = ["x"]
 [loading]
 kind = "displacement"
 value = -1e-4
@@ -160,7 +166,7 @@ def test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected):
     else:
         args += [write(tmp_path, text)] + (argv or [])
     code = cli.main(args)
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err
@@ -168,7 +174,7 @@ def test_bad_input_gives_one_line_error(tmp_path, capsys, text, argv, expected):
 
 def test_good_scene_checks(tmp_path, capsys):
     assert cli.main(["check", write(tmp_path, GOOD)]) == 0
-    assert "t: ok" in capsys.readouterr().out
+    assert capsys.readouterr().out == ("t: ok\n" if MPI.COMM_WORLD.rank == 0 else "")
 
 
 CONTROL = "\n[control]\nkind = \"opening\"\ncomponent = \"x\"\nvalue = 1e-4\n"
@@ -204,10 +210,10 @@ def test_check_counts_control_vertices(tmp_path, capsys):
     text = (Path(__file__).parents[1] / "contactdamage" / "scenes" / "two_blocks.toml").read_text()
     text += CONTROL + "points = [[0.0, 1.0], [1.0, 0.0]]\n"
     assert cli.main(["check", write(tmp_path, text)]) == cli.EXIT_BAD_INPUT
-    assert capsys.readouterr().err.startswith(
+    assert stderr_once(capsys).startswith(
         "error: control.points[0]: 2 mesh vertices at [0.0, 1.0] (bodies meet there)")
     text = text.replace("[[0.0, 1.0], [1.0, 0.0]]", "[[0.0, 0.0], [1.0, 0.0]]")
-    assert cli.main(["check", write(tmp_path, text)]) == 0, capsys.readouterr().err
+    assert cli.main(["check", write(tmp_path, text)]) == 0, stderr_once(capsys)
 
 
 def test_missing_body_and_group_are_caught_when_meshing(shared_tmp, capsys):
@@ -316,7 +322,7 @@ def test_every_entry_of_a_wrong_type_is_a_scene_error(name):
 def test_long_values_are_cut(tmp_path, capsys, replace, expected):
     """A 10 MB value (or key) is not echoed whole: the line is cut, with "..."."""
     code = cli.main(["check", write(tmp_path, GOOD.replace(*replace))])
-    err = capsys.readouterr().err
+    err = stderr_once(capsys)
     assert code == cli.EXIT_BAD_INPUT
     assert len(err.splitlines()) == 1 and len(err) < 600, err[:1000]
     assert err.startswith(f"error: {expected}") and "..." in err, err
@@ -336,13 +342,13 @@ def test_unreadable_scene_files(tmp_path, capsys):
                            (tmp_path / "folder", "scene: "),
                            (huge, "scene: bad value in ")):
         assert cli.main(["check", str(spec)]) == cli.EXIT_BAD_INPUT
-        err = capsys.readouterr().err
+        err = stderr_once(capsys)
         assert len(err.splitlines()) == 1 and err.startswith(f"error: {expected}"), err
         if "folder" in str(spec):
             assert "is a folder, not a scene file" in err
     assert cli.main(["check", write(tmp_path, GOOD), "--set", "loading.steps=" + "9" * 5000]) \
         == cli.EXIT_BAD_INPUT
-    assert capsys.readouterr().err.startswith("error: loading.steps: bad value given with --set")
+    assert stderr_once(capsys).startswith("error: loading.steps: bad value given with --set")
 
 
 def test_a_folder_does_not_shadow_a_builtin_scene(tmp_path, monkeypatch, capsys):
@@ -351,11 +357,12 @@ def test_a_folder_does_not_shadow_a_builtin_scene(tmp_path, monkeypatch, capsys)
     monkeypatch.chdir(tmp_path)
     (tmp_path / "hertz").mkdir()
     assert cli.main(["check", "hertz"]) == 0
-    assert capsys.readouterr().out.strip() == f"{load_scene('hertz').name}: ok"
+    assert capsys.readouterr().out.strip() == (f"{load_scene('hertz').name}: ok"
+                                               if MPI.COMM_WORLD.rank == 0 else "")
     (tmp_path / "hertz").rmdir()
     (tmp_path / "hertz").write_text(GOOD)
     with pytest.warns(UserWarning, match="'hertz' is both a file here and a built-in scene; "
                                          "reading the file"):
         assert load_scene("hertz").name == "t"
     assert cli.main(["check", "./hertz"]) == 0  # a path is a path: no warning
-    assert capsys.readouterr().err == ""
+    assert stderr_once(capsys) == ""

@@ -12,6 +12,7 @@ import tomllib
 
 import numpy as np
 import pytest
+from conftest import stderr_once
 
 from mpi4py import MPI
 
@@ -503,7 +504,7 @@ def test_overlapping_bodies_are_rejected(tmp_path, capsys):
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(text.replace("[0.0, 1.5]", "[0.0, 1.499]"))
     assert cli.main(["run", str(scene_file), "--out", str(tmp_path / "out"), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
+    err = stderr_once(capsys).strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith("error: contact: the bodies of 'upper_bottom'/'lower_top' start "
                           "overlapping by 0.001"), err

@@ -5,9 +5,12 @@
 SHELL := /bin/bash
 VENV := .venv
 PY := $(VENV)/bin/python
+# libopenblas0-serial: Debian's BLAS alternatives then hand OpenBLAS to PETSc and MUMPS
+# instead of the reference BLAS (no code change; benchmarks/results/blas.md). The serial
+# build: under mpirun the ranks already use the cores.
 APT_PACKAGES := python3-dolfinx python3-petsc4py python3-mpi4py python3-gmsh python3-meshio \
 	python3-numpy python3-scipy python3-matplotlib python3-pytest python3-venv python3-h5py \
-	python3-setuptools python3-pip openmpi-bin
+	python3-setuptools python3-pip openmpi-bin libopenblas0-serial
 # What the tests need besides: ParaView opens a result as a user's would (about 440 MB;
 # make demo does not need it), under an X server of its own.
 TEST_APT_PACKAGES := python3-paraview xvfb xauth
@@ -81,6 +84,7 @@ studies: setup
 bench: setup
 	$(PY) benchmarks/run.py
 	$(PY) benchmarks/output_cost.py
+	$(PY) benchmarks/blas.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

@@ -214,7 +214,6 @@ def test_signal_ends_the_run_with_a_summary(tmp_path, signum, code):
     assert [t for t, _, _ in steps] == list(range(len(rows) + 1))
 
 
-@pytest.mark.serial
 class _StopAtAttempt:
     """A stand-in for StopSignals that "receives" SIGTERM before the n-th attempt of a step."""
 
@@ -232,7 +231,7 @@ class _StopAtAttempt:
             raise Interrupted(signal.SIGTERM, step)
 
 
-def test_an_interrupted_summary_counts_the_step_cuts(tmp_path):
+def test_an_interrupted_summary_counts_the_step_cuts(shared_tmp):
     """A block pushed up by a circle with one Newton iteration allowed: every attempt fails
     (the active set needs more) and is cut; interrupted before the 4th attempt, the summary
     says 3 cuts and 0 steps. Left to run, it gives up after ``max_step_cuts`` = 6 cuts and
@@ -245,16 +244,18 @@ def test_an_interrupted_summary_counts_the_step_cuts(tmp_path):
                          'contact.0.obstacle="circle"', "contact.0.centre=[0.5, -2.0]",
                          "contact.0.radius=2.0", "geometry.mesh_size=0.1",
                          'geometry.cell="triangle"'])
-    out = tmp_path / "cut"
+    out = shared_tmp / "cut"
     with pytest.raises(Interrupted, match="interrupted by SIGTERM at step 0"):
         run_scene(scene, out, MPI.COMM_WORLD, quiet=True, stop=_StopAtAttempt(1 + 3))
-    summary = json.loads((out / "summary.json").read_text())
+    summary = MPI.COMM_WORLD.bcast(json.loads((out / "summary.json").read_text())
+                                   if MPI.COMM_WORLD.rank == 0 else None)
     assert (summary["steps"], summary["step_cuts"], summary["converged"]) == (0, 3, False)
     summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=True)
     assert (summary["steps"], summary["step_cuts"], summary["converged"]) == (0, 6, False)
     assert "failed after 6 cuts" in summary["reason"]
 
 
+@pytest.mark.serial
 def test_a_second_run_into_a_busy_folder_is_refused(tmp_path, capsys):
     """The folder of a live run is locked: a second run exits 2 with one line naming the
     first run's pid, before it meshes, and leaves the first run's files alone."""

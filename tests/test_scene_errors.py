@@ -337,7 +337,8 @@ def test_unreadable_scene_files(tmp_path, capsys):
     (tmp_path / "folder").mkdir()
     huge = tmp_path / "huge.toml"
     huge.write_text(GOOD.replace("steps = 2", "steps = " + "9" * 5000))
-    for spec, expected in ((bad, f"scene: {bad} is not UTF-8 text (byte "),
+    # rank 0's line, with rank 0's tmp_path: the paths are compared by their names
+    for spec, expected in ((bad, "scene: /"),
                            (tmp_path / "folder.toml", "scene: "),
                            (tmp_path / "folder", "scene: "),
                            (huge, "scene: bad value in ")):
@@ -346,6 +347,8 @@ def test_unreadable_scene_files(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and err.startswith(f"error: {expected}"), err
         if "folder" in str(spec):
             assert "is a folder, not a scene file" in err
+        if spec == bad:
+            assert "/latin1.toml is not UTF-8 text (byte " in err, err
     assert cli.main(["check", write(tmp_path, GOOD), "--set", "loading.steps=" + "9" * 5000]) \
         == cli.EXIT_BAD_INPUT
     assert stderr_once(capsys).startswith("error: loading.steps: bad value given with --set")

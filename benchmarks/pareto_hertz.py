@@ -1,0 +1,186 @@
+"""Benchmark: Hertz accuracy against solve time, per contact method, over mesh refinement.
+
+The built-in ``hertz`` scene (an elastic cylinder on a rigid plane, plane strain) at four
+element sizes at the contact, for penalty (gamma 10, 100, 1000), Nitsche (theta = 1 and -1,
+gamma0 = 100; theta = 0 lies between them) and P2 penalty (on coarser meshes). Each point:
+the errors of the half-width ``a`` and the peak pressure ``p0`` (least-squares fit of the
+nodal pressures, ``contactdamage.hertz.fit``), the profile error ``max |p - p_H| / p0`` over
+``x < 1.5 a``, against the wall time of the load steps (the forms compiled before, the mesh
+built before). The points no other point beats in both time and error form the Pareto
+front; the markdown says which method reaches a
+given accuracy first.
+
+With ``--peer-json`` (the ``summarize.py hertz`` output of ``../shared/peers/compare``, run
+in the same session) Akantu's points and ours on Akantu's meshes join the charts.
+
+Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
+
+    python benchmarks/pareto_hertz.py [--quick] [--peer-json FILE]
+"""
+
+import argparse
+import csv
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mpi4py import MPI
+
+from contactdamage import hertz
+from contactdamage.geometry import build_mesh
+from contactdamage.problem import DamageProblem
+from contactdamage.scene import load_scene
+from contactdamage.solver import run_load_steps
+
+METHODS = {
+    "penalty γ=10": ['contact.0.method="penalty"', "contact.0.gamma=10"],
+    "penalty γ=100": ['contact.0.method="penalty"', "contact.0.gamma=100"],
+    "penalty γ=1000": ['contact.0.method="penalty"', "contact.0.gamma=1000"],
+    "Nitsche θ=1": ['contact.0.method="nitsche"', "contact.0.theta=1", "contact.0.gamma=100"],
+    "Nitsche θ=-1": ['contact.0.method="nitsche"', "contact.0.theta=-1", "contact.0.gamma=100"],
+    "P2 penalty γ=100": ['contact.0.method="penalty"', "contact.0.gamma=100", "model.degree=2"],
+}
+SIZES = (2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5)  # element size at the contact (m); a = 4.86 mm
+# P2 has 4 times the dofs of P1 on a mesh: it gets the coarser meshes.
+P2_SIZES = (5e-4, 2.5e-4, 1.25e-4)
+TARGETS = (1e-2, 1e-3, 3e-4)
+
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
+parser.add_argument("--peer-json", type=Path, help="summarize.py hertz --json output")
+args = parser.parse_args()
+comm = MPI.COMM_WORLD
+logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
+sizes = SIZES[:2] if args.quick else SIZES
+p2_sizes = P2_SIZES[:2] if args.quick else P2_SIZES
+
+
+def measure(overrides: list[str]) -> dict:
+    """One run: its dofs, Newton iterations, solve time and Hertz errors."""
+    scene = load_scene("hertz", overrides + ["output.fields=false", "output.plots=false"])
+    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
+    comm.barrier()
+    start = time.perf_counter()
+    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    solve = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    R, body = scene.geometry.radius, scene.materials["cylinder"]
+    a, p0 = hertz.closed_form(2 * R * scene.loading.value, R, body.E, body.nu)
+    nodes = problem.contact.nodal()
+    x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
+    p = np.concatenate(comm.allgather(nodes["pressure"]))
+    a_fit, p0_fit = hertz.fit(x, p)
+    near = x < 1.5 * a
+    exact = p0 * np.sqrt(np.clip(1 - (x[near] / a) ** 2, 0, None))
+    row = {"dofs": problem.num_dofs(), "converged": result.converged,
+           "newton": sum(r.snes_iterations for r in result.history), "solve_s": solve,
+           "err_a": a_fit / a - 1, "err_p0": p0_fit / p0 - 1,
+           "profile": float(np.max(np.abs(p[near] - exact)) / p0)}
+    problem.destroy()
+    return row
+
+
+rows = []
+for method, overrides in METHODS.items():
+    levels = p2_sizes if "model.degree=2" in overrides else sizes
+    measure(overrides + [f"geometry.fine_size={levels[0]}"])  # JIT-compile its forms
+    for h in levels:
+        row = {"method": method, "fine_size": h, **measure(overrides + [f"geometry.fine_size={h}"])}
+        rows.append(row)
+        if comm.rank == 0:
+            print(f"{method:18s} h {h:.3g}: {row['dofs']:7d} dofs, {row['newton']:3d} Newton, "
+                  f"{row['solve_s']:7.2f} s, a {100 * row['err_a']:+.3f} %, "
+                  f"p0 {100 * row['err_p0']:+.3f} %, profile {row['profile']:.4f}", flush=True)
+
+peers = []
+if args.peer_json:
+    names = {"ak": "Akantu 5.0.7 penalty (its mesh)", "cd_penalty": "penalty γ=100 (Akantu's mesh)",
+             "cd_nitsche": "Nitsche θ=1 (Akantu's mesh)"}
+    for case in json.loads(args.peer_json.read_text())["cases"]:
+        if case["code"] in names:
+            peers.append({"method": names[case["code"]], "fine_size": float(case["hc"]),
+                          "dofs": case["dofs"], "converged": True, "newton": sum(case["its"]),
+                          "solve_s": case["t_solve"], "err_a": case["err_a"],
+                          "err_p0": case["err_p0"], "profile": case["prof"]})
+
+
+def error(row: dict) -> float:
+    return max(abs(row["err_a"]), abs(row["err_p0"]))
+
+
+def pareto(points: list[dict]) -> list[dict]:
+    """The points that no other point beats in both solve time and error."""
+    front, best = [], math.inf
+    for r in sorted(points, key=lambda r: (r["solve_s"], error(r))):
+        if error(r) < best:
+            front.append(r)
+            best = error(r)
+    return front
+
+
+if comm.rank == 0:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(__file__).parent / "results"
+    folder.mkdir(exist_ok=True)
+    everything = rows + peers
+    with open(folder / "pareto_hertz.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(everything[0]))
+        writer.writeheader()
+        writer.writerows(everything)
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
+    measures = (("err_a", "|error of a|"), ("err_p0", "|error of p0|"),
+                ("profile", "max |p - p_H| / p0 (x < 1.5 a)"))
+    front = pareto([r for r in rows if r["converged"]])
+    for ax, (key, label) in zip(axes, measures, strict=True):
+        for method in dict.fromkeys(r["method"] for r in everything):
+            mine = [r for r in everything if r["method"] == method and r["converged"]]
+            style = dict(marker="s", ls=":", ms=7) if "Akantu" in method else \
+                dict(marker="^", ls=":", mfc="none") if "mesh)" in method else dict(marker="o")
+            ax.loglog([r["solve_s"] for r in mine], [max(abs(r[key]), 1e-6) for r in mine],
+                      label=method, **style)
+        if key != "profile":
+            ax.loglog([r["solve_s"] for r in front], [max(abs(r[key]), 1e-6) for r in front],
+                      color="0.6", lw=6, alpha=0.35, zorder=0, label="Pareto front (max of a, p0)")
+        ax.set_xlabel("solve wall time (s), 1 rank" if comm.size == 1 else
+                      f"solve wall time (s), {comm.size} ranks")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Hertz line contact (cylinder on a rigid plane, plane strain): accuracy "
+                 "against time over refinement (element size at the contact "
+                 f"{max(sizes[0], p2_sizes[0]):.3g} → {sizes[-1]:.3g} m, a = 4.86 mm)")
+    fig.savefig(folder / "pareto_hertz.png", dpi=110)
+
+    lines = ["# Hertz: accuracy against solve time (Pareto)", "",
+             f"`benchmarks/pareto_hertz.py`, {comm.size} rank(s). Errors: the Hertz fit of the "
+             "nodal pressures (a, p0) and the profile error over x < 1.5 a; time: the load "
+             "steps alone (forms compiled, mesh built). Chart: `pareto_hertz.png`.", "",
+             "| method | element size (m) | dofs | Newton | solve (s) | a error | p0 error | "
+             "profile |", "|---|---|---|---|---|---|---|---|"]
+    for r in everything:
+        ok = "" if r["converged"] else " (not converged)"
+        lines.append(f"| {r['method']}{ok} | {r['fine_size']:.3g} | {r['dofs']} | {r['newton']} "
+                     f"| {r['solve_s']:.2f} | {100 * r['err_a']:+.3f} % | "
+                     f"{100 * r['err_p0']:+.3f} % | {r['profile']:.4f} |")
+    lines += ["", "## Which method to pick", "",
+              "The fastest run whose a and p0 errors are both within the target:", ""]
+    for target in TARGETS:
+        within = [r for r in rows if r["converged"] and error(r) <= target]
+        if within:
+            r = min(within, key=lambda r: r["solve_s"])
+            lines.append(f"- {100 * target:g} %: {r['method']} at element size "
+                         f"{r['fine_size']:.3g} m ({r['dofs']} dofs, {r['solve_s']:.2f} s)")
+        else:
+            lines.append(f"- {100 * target:g} %: none of these runs")
+    lines += ["", "Pareto front (no other run is both faster and more accurate): " + "; ".join(
+        f"{r['method']} at {r['fine_size']:.3g} m" for r in front) + "."]
+    (folder / "pareto_hertz.md").write_text("\n".join(lines) + "\n")
+    print(f"written {folder / 'pareto_hertz.md'}")

@@ -21,12 +21,12 @@ from pathlib import Path
 
 LIB = Path("/usr/lib/x86_64-linux-gnu")
 BLAS = {"reference": f"{LIB / 'blas'}:{LIB / 'lapack'}", "openblas": str(LIB / "openblas-serial")}
-# Hertz refined to about 1e5 dofs, and the gradient eccentric blocks on a fine mesh.
+# Hertz refined to about 1e5 dofs, and the gradient eccentric blocks at about 3e4.
 CASES = {
     "hertz": ["hertz", "geometry.fine_size=3.4e-5", "geometry.fine_radius=0.008",
               "geometry.mesh_size=0.004"],
     "eccentric_blocks (gradient)": ["eccentric_blocks", 'model.regularisation="gradient"',
-                                    "geometry.mesh_size=0.0045"],
+                                    "geometry.mesh_size=0.008"],
 }
 QUICK = {"hertz": ["hertz"]}
 
@@ -75,14 +75,16 @@ with tempfile.TemporaryDirectory(prefix="cd-blas-") as tmp:
                 summaries[name] = s
                 print(f"{case}: {name} {s['wall_time_s']:.2f} s ({s['num_dofs']} dofs, "
                       f"{s['snes_iterations']} Newton iterations)", flush=True)
-        forces = [s["peak_force"] for s in summaries.values()]
+        # A field of the solution (the loads are pressures: the peak force is the load).
+        stress = [s["von_mises_max"] for s in summaries.values()]
         for name in envs:
             s = summaries[name]
             rows.append({"case": case, "blas": name, "dofs": s["num_dofs"],
                          "newton_iterations": s["snes_iterations"],
                          "wall_time_s": round(statistics.median(times[name]), 3),
                          "times": " ".join(f"{t:.2f}" for t in times[name]),
-                         "peak_force_rel_diff": f"{abs(s['peak_force'] / forces[0] - 1):.1e}"})
+                         "von_mises_max_rel_diff":
+                             f"{abs(s['von_mises_max'] / stress[0] - 1):.1e}"})
 
 folder = Path(__file__).parent / "results"
 folder.mkdir(exist_ok=True)
@@ -95,7 +97,7 @@ lines = ["# The same runs on the reference BLAS and on OpenBLAS (serial), altern
          "solve, output with fields and plots off), medians; 1 rank. The ratio is "
          "reference / OpenBLAS (> 1: OpenBLAS faster).", "",
          "| case | dofs | Newton iterations | reference (s) | OpenBLAS (s) | ratio | "
-         "peak force, relative difference |", "|---|---|---|---|---|---|---|"]
+         "largest von Mises stress, relative difference |", "|---|---|---|---|---|---|---|"]
 for case in dict.fromkeys(r["case"] for r in rows):
     by = {r["blas"]: r for r in rows if r["case"] == case}
     if len(by) < 2:
@@ -104,6 +106,6 @@ for case in dict.fromkeys(r["case"] for r in rows):
     lines.append(f"| {case} | {ref['dofs']} | {ref['newton_iterations']} | "
                  f"{ref['wall_time_s']:.2f} | {fast['wall_time_s']:.2f} | "
                  f"{ref['wall_time_s'] / fast['wall_time_s']:.2f} | "
-                 f"{fast['peak_force_rel_diff']} |")
+                 f"{fast['von_mises_max_rel_diff']} |")
 (folder / "blas.md").write_text("\n".join(lines) + "\n")
 print(f"written {folder / 'blas.md'}")

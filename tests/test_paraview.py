@@ -22,14 +22,16 @@ def test_paraview_shows_the_damage_band(tmp_path):
     # The gradient notched bar pulled past its peak: a damage band across the notch.
     scene = load_scene("notched_bar", ["geometry.mesh_size=0.01", "loading.value=4e-5",
                                        "loading.steps=20", "output.plots=false"])
-    run_scene(scene, tmp_path / "bar", quiet=True)
+    summary = run_scene(scene, tmp_path / "bar", quiet=True)
     png = tmp_path / "damage.png"
     done = subprocess.run(["xvfb-run", "-a", "pvpython", str(SCRIPT), str(tmp_path / "bar"),
                            str(png)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     seen = json.loads(done.stdout.strip().splitlines()[-1])
     assert seen["reader"] == "Xdmf3ReaderS"  # ParaView's own choice for .xdmf
-    assert seen["times"] == 21  # t = 0 and every step
+    # t = 0 and every step: 20 load steps and the cut ones past the peak (how many depends
+    # on rounding: 0 on the reference BLAS, 3 on OpenBLAS)
+    assert summary["steps"] >= 20 and seen["times"] == summary["steps"] + 1
     assert {"D", "D_t", "D_c", "von_mises"} <= set(seen["cell_arrays"])
     assert seen["D_range"][0] == 0.0 and seen["D_range"][1] > 0.99
     # Coloured, not grey: deep red where the band is broken, blue where the bar is sound

@@ -88,8 +88,10 @@ def describe(motion: np.ndarray, centre: np.ndarray, scale: float) -> str:
 def free_body_motion(free: np.ndarray, num_bodies: int, gdim: int) -> tuple[np.ndarray, np.ndarray]:
     """The bodies that a free motion moves and the motion of the first of them.
 
-    A translation along an axis of all the moved bodies is preferred when it is free (it
-    reads best); otherwise the first free motion as it is (a rotation about some point).
+    The free motions span a space whose basis is arbitrary (rounding picks it), so the
+    answer is chosen from it in a fixed order: a translation along an axis of one body
+    alone (bodies and axes in order); a translation of every body that some free motion
+    moves, together; otherwise the first free motion as it is (a rotation about a point).
 
     Args:
         free: Orthonormal free motions (columns), of size ``num_bodies * motions``.
@@ -100,13 +102,24 @@ def free_body_motion(free: np.ndarray, num_bodies: int, gdim: int) -> tuple[np.n
         The indices of the moved bodies and the first one's motion (motions,).
     """
     m = num_motions(gdim)
-    first = free[:, 0].reshape(num_bodies, m)
-    moved = np.flatnonzero(np.linalg.norm(first, axis=1) > 1e-3)
+
+    def is_free(candidate: np.ndarray) -> bool:
+        return np.linalg.norm(free.T @ candidate.ravel()) > 1 - 1e-8
+
+    for body in range(num_bodies):
+        for axis in range(gdim):
+            candidate = np.zeros((num_bodies, m))
+            candidate[body, axis] = 1.0
+            if is_free(candidate):
+                return np.array([body]), candidate[body]
+    moved = np.flatnonzero(np.linalg.norm(free.reshape(num_bodies, m, -1), axis=(1, 2)) > 1e-3)
     for axis in range(gdim):
         candidate = np.zeros((num_bodies, m))
         candidate[moved, axis] = 1.0 / np.sqrt(len(moved))
-        if np.linalg.norm(free.T @ candidate.ravel()) > 1 - 1e-8:
+        if is_free(candidate):
             return moved, candidate[moved[0]]
+    first = free[:, 0].reshape(num_bodies, m)
+    moved = np.flatnonzero(np.linalg.norm(first, axis=1) > 1e-3)
     return moved, first[moved[0]]
 
 

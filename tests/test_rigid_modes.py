@@ -99,8 +99,10 @@ def test_free_rotation_in_space():
     (lambda: block(ROLLERS), "body 'block' against a translation along x"),
     (lambda: block(CORNER_XY, "pressure", 1e5), "body 'block' against a rotation about (0, 0)"),
     (lambda: block(CORNER_X, "pressure", 1e5), "body 'block' against a translation along y"),
-    (lambda: load_scene("eccentric_blocks", ["contact.0.friction=0", "contact.1.friction=0"]),
+    (lambda: load_scene("eccentric_blocks", ["contact.1.friction=0"]),  # the interface
      "body 'upper' against a translation along x"),
+    (lambda: load_scene("eccentric_blocks", ["contact.0.friction=0", "contact.1.friction=0"]),
+     "body 'lower' against a translation along x"),  # either can slide: the first is named
     (lambda: load_scene("eccentric_blocks", ["contact.0.friction=0"]),  # the base alone
      "bodies 'lower', 'upper' together against a translation along x"),
 ])

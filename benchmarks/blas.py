@@ -10,7 +10,6 @@ the results must agree. Writes ``benchmarks/results/blas.md`` and ``.csv``; not 
 """
 
 import argparse
-import csv
 import json
 import os
 import statistics
@@ -18,6 +17,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from contactdamage.tables import write_csv
 
 LIB = Path("/usr/lib/x86_64-linux-gnu")
 BLAS = {"reference": f"{LIB / 'blas'}:{LIB / 'lapack'}", "openblas": str(LIB / "openblas-serial")}
@@ -88,10 +89,7 @@ with tempfile.TemporaryDirectory(prefix="cd-blas-") as tmp:
 
 folder = Path(__file__).parent / "results"
 folder.mkdir(exist_ok=True)
-with open(folder / "blas.csv", "w", newline="") as f:
-    writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-    writer.writeheader()
-    writer.writerows(rows)
+write_csv(rows, folder / "blas.csv")
 lines = ["# The same runs on the reference BLAS and on OpenBLAS (serial), alternating", "",
          f"{args.rounds} rounds, whole runs (`summary.json` wall time: meshing, set-up, "
          "solve, output with fields and plots off), medians; 1 rank. The ratio is "

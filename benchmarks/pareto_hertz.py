@@ -19,7 +19,6 @@ Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
 """
 
 import argparse
-import csv
 import json
 import logging
 import math
@@ -35,6 +34,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.solver import run_load_steps
+from contactdamage.tables import write_csv
 
 METHODS = {
     "penalty γ=10": ['contact.0.method="penalty"', "contact.0.gamma=10"],
@@ -130,10 +130,7 @@ if comm.rank == 0:
     folder = Path(__file__).parent / "results"
     folder.mkdir(exist_ok=True)
     everything = rows + peers
-    with open(folder / "pareto_hertz.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(everything[0]))
-        writer.writeheader()
-        writer.writerows(everything)
+    write_csv(everything, folder / "pareto_hertz.csv")
 
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
     measures = (("err_a", "|error of a|"), ("err_p0", "|error of p0|"),

@@ -8,7 +8,6 @@ shared machine are noise.
 """
 
 import argparse
-import csv
 import tempfile
 import time
 from pathlib import Path
@@ -17,6 +16,7 @@ from mpi4py import MPI
 
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
+from contactdamage.tables import write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--mesh-size", type=float, default=0.05)
@@ -56,10 +56,7 @@ for case, (name, overrides) in CASES.items():
 if comm.rank == 0:
     folder = Path(__file__).parent / "results"
     folder.mkdir(exist_ok=True)
-    with open(folder / "staggered.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(rows, folder / "staggered.csv")
     lines = [f"# Damage loop: plain staggered, Anderson, Newton (block mesh size "
              f"{args.mesh_size} m, bar {args.mesh_size / 10} m, {comm.size} rank(s))", "",
              "| case | scheme | dofs | steps | cuts | staggered its | Newton its | D_max "

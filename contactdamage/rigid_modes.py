@@ -156,6 +156,10 @@ def check_problem(problem) -> None:
 
     rows = []
 
+    def axes(n: int) -> list[np.ndarray]:
+        """Every component: what a frictional contact or a glued node holds, (n, gdim) each."""
+        return [np.broadcast_to(e, (n, gdim)) for e in np.eye(gdim)]
+
     def along(nodes: np.ndarray, directions: np.ndarray, weights: np.ndarray) -> None:
         """Rows ``sum_b weights[node, b] * directions . r_b`` at ``nodes``."""
         motion = np.einsum("nmg,ng->nm", modes[nodes], directions)
@@ -171,17 +175,15 @@ def check_problem(problem) -> None:
             both = glued[member[glued, k] & member[glued, j]]
             weights = np.zeros((len(both), nb))
             weights[:, k], weights[:, j] = 1.0, -1.0
-            for c in range(gdim):
-                along(both, np.broadcast_to(np.eye(gdim)[c], (len(both), gdim)), weights)
+            for direction in axes(len(both)):
+                along(both, direction, weights)
     contacts = [] if problem.contact is None else problem.contact.pairs
     for pair in contacts:
         nodes = fem.locate_dofs_topological(V, fdim, pair.facets)
         _, normal = pair.obstacle.distance(x[nodes], 0.0)
         weights = member[nodes].astype(float)
-        directions = [normal] if pair.spec.friction == 0 else \
-            [np.broadcast_to(e, normal.shape) for e in np.eye(gdim)]
-        for direction in directions:
-            along(nodes, np.ascontiguousarray(direction), weights)
+        for direction in [normal] if pair.spec.friction == 0 else axes(len(nodes)):
+            along(nodes, direction, weights)
     if problem.pairing is not None:
         boundaries, tags = problem.mesh_data.boundaries, problem.mesh_data.facet_tags
         for (_, spec), normal in zip(problem.pairing.entries, problem.pairing.normals,
@@ -192,11 +194,9 @@ def check_problem(problem) -> None:
             master_bodies = comm.allreduce(member[master].sum(axis=0), op=MPI.SUM) > 0
             weights = member[slave].astype(float) \
                 - master_bodies / max(1, master_bodies.sum())
-            directions = [np.broadcast_to(normal, (len(slave), gdim))]
-            if spec.friction > 0:
-                directions = [np.broadcast_to(e, (len(slave), gdim)) for e in np.eye(gdim)]
-            for direction in directions:
-                along(slave, np.ascontiguousarray(direction), weights)
+            normals = [np.broadcast_to(normal, (len(slave), gdim))]
+            for direction in normals if spec.friction == 0 else axes(len(slave)):
+                along(slave, direction, weights)
 
     local = np.vstack(rows) if rows else np.zeros((0, nb * m))
     gram = comm.allreduce(local.T @ local, op=MPI.SUM)

@@ -187,9 +187,7 @@ class TimeSeriesFile:
             f'      </Geometry>\n')
         self.steps: list[int] = []
         # Create the XML whole, then keep where its closing tags start: each step goes there.
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_bytes(_HEAD + _TAIL)
-        os.replace(tmp, self.path)
+        _replace_whole(self.path, _HEAD + _TAIL)
         self._tail_offset = len(_HEAD)
 
     def write_step(self, step: int, fields: list[tuple[str, str, np.ndarray]],
@@ -288,7 +286,12 @@ def repair(path: str | Path) -> int:
         raise ValueError(f"{path}: not a fields.xdmf written by contactdamage")
     end = data.rfind(_GRID_END)
     keep = end + len(_GRID_END) if end >= len(_HEAD) else len(_HEAD)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data[:keep] + _TAIL)
-    os.replace(tmp, path)
+    _replace_whole(path, data[:keep] + _TAIL)
     return len(data) - keep
+
+
+def _replace_whole(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically (``<name>.tmp`` then a rename): a reader sees all or none."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)

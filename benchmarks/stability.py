@@ -56,10 +56,9 @@ def run(study: str, scene_name: str, method: str, overrides: list[str], wall: fl
 
 
 def _balance_error(history) -> float:
-    """Largest |W - Psi - Phi_d| / W over the steps: small on a path, O(1) after a jump."""
-    errors = [abs(r.external_work - r.stored_energy - r.damage_dissipation) / abs(r.external_work)
-              for r in history if r.external_work != 0]
-    return max(errors, default=0.0)
+    """Largest |W - Psi - Psi_c - Phi_d - Phi_f| / W over the steps (the history's
+    energy_error): small on a path, O(1) after a jump."""
+    return max((r.energy_error for r in history), default=0.0)
 
 
 def hertz_errors(scene, problem) -> dict:
@@ -132,8 +131,9 @@ def markdown(rows: list[dict]) -> str:
     lines = ["# Stability map", "",
              "Made by `make stability` (`benchmarks/stability.py`): one run per cell, each",
              "bounded by `solver.max_wall_time`. `λ` is how far the run got (1: the end).",
-             "`balance` is the largest relative error of the energy balance W = Ψ + Φ_d",
-             "over the steps: small along a path, O(1) where a step jumped across a",
+             "`balance` is the largest relative error of the energy balance",
+             "W = Ψ + Ψ_c + Φ_d + Φ_f (history.csv's energy_error) over the steps:",
+             "small along a path, O(1) where a step jumped across a",
              "snap-back (a run can reach λ = 1 that way). Hertz errors are those of the",
              "fitted half-width and peak pressure.", ""]
     for study in dict.fromkeys(r["study"] for r in rows):

@@ -153,6 +153,7 @@ class ContactPair:
             part is the pressure.
         gap: UFL gap g(u).
         normal: UFL obstacle normal nu(u).
+        stiffness: UFL penalty (or Nitsche) stiffness ``gamma E / h``.
     """
 
     index: int
@@ -165,6 +166,7 @@ class ContactPair:
     trial_pressure: object = None
     gap: object = None
     normal: object = None
+    stiffness: object = None
 
     @property
     def key(self) -> str:
@@ -332,6 +334,7 @@ class RigidContact(FacetTerms):
             g, nu = pair.obstacle.distance_ufl(y)
             gamma = fem.Constant(self.mesh, PETSc.ScalarType(spec.gamma))
             gamma_h = gamma * self.E / ufl.CellDiameter(self.mesh)
+            pair.stiffness = gamma_h
             if spec.method == "penalty":
                 trial = -gamma_h * g
                 pressure = ufl.conditional(ufl.le(g, 0), trial, 0)  # g = 0 counts as active

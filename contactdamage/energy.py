@@ -1,21 +1,58 @@
-"""The energy balance of the bulk, step by step: the check of a path where no closed form is.
+"""The energy balance of a run, step by step: the check of a path where no closed form is.
 
-For Mazars' secant law ``sigma = (1 - D) C:eps`` the work done on the bodies by every force
-acting on them (supports, loads, contact tractions) splits into the stored energy and the
-damage dissipation: ``dW = sigma:d(eps) = d(Psi) + Y dD`` with ``Psi = 1/2 (1 - D) eps:C:eps``
-and ``Y = 1/2 eps:C:eps``. Integrated over a step with the trapezoidal rule,
+Two balances are kept, both integrated over each step with the trapezoidal rule.
 
-    W += 1/2 (f_n + f_{n+1}) . (u_{n+1} - u_n),      f = int sigma(u):eps(v) t dx,
-    Phi_d += int 1/2 (Y_n + Y_{n+1}) (D_{n+1} - D_n) t dx,
+The bulk. For Mazars' secant law ``sigma = (1 - D) C:eps`` the work done on the bodies by
+every force acting on them (supports, loads, contact tractions) splits into the stored
+energy and the damage dissipation: ``dW_b = sigma:d(eps) = d(Psi) + Y dD`` with
+``Psi = 1/2 (1 - D) eps:C:eps`` and ``Y = 1/2 eps:C:eps``:
 
-``W = Psi + Phi_d`` holds to O(step^2); a step that jumps across a snap-back to a far branch
-violates it at O(1). The contact terms are not in ``f`` (they act on the bulk from outside),
-so the balance holds with contact and friction alike; the friction dissipation and the
-penalty's stored energy are the difference between this work and the loads' own work, and
-are not split out here.
+    W_b += 1/2 (f_n + f_{n+1}) . (u_{n+1} - u_n),      f = int sigma(u):eps(v) t dx,
+    Phi_d += int 1/2 (Y_n + Y_{n+1}) (D_{n+1} - D_n) t dx.
+
+For this law the trapezoidal rules leave an exact remainder, point by point:
+
+    W_b - Psi - Phi_d = -sum_steps int 1/4 (D_{n+1} - D_n) de:C:de t dx,   de = eps_{n+1} - eps_n,
+
+so the bulk's balance error is a measure of the step where damage grows (the damage
+increment times the strain increment squared), not of equilibrium: O(step^2) summed along a
+path, O(1) for a step that jumps across a snap-back.
+
+The contact interfaces. A contact traction is carried by the penalty's springs between the
+body and a rigid obstacle (or the other body): the work the obstacle does on them as it
+moves, less the work they do on the bodies, is the energy they store plus the friction
+dissipation. Tangentially, by the trapezoidal rule,
+
+    W_o += 1/2 (F_n + F_{n+1}) . (m_{n+1} - m_n),      F = int t_T t ds,
+    W_c += 1/2 (c_n + c_{n+1}) . (u_{n+1} - u_n),      c = the friction forces on the dofs,
+    Phi_f += int t_T . (x - t_T) / k t ds,
+
+with ``m`` the obstacle's motion, ``x`` the trial tangential traction of the step and
+``(x - t_T) / k = -`` the slip of the step beyond the spring's stretch (the return mapping's
+plastic slip, which ``t_T`` opposes: ``Phi_f >= 0``). A normal spring is elastic, and its
+force ``k <-g>_+`` is piecewise linear along the step (a node that closes its gap within the
+step starts pushing only then), so its work along the step is exactly the change of its
+energy ``1/2 k <-g>_+^2``: the trapezoidal rule would count the whole closing of the gap at
+the end force (the Brazilian cylinder's first step by 8 %). The interface stores
+
+    Psi_c = int (1/2 k <-g>_+^2 + |t_T|^2 / (2 k)) t ds.
+
+With Nitsche's method the interface has no spring (``sigma_n = -p``, ``t_T = sigma_T``,
+consistent): the normal and tangential tractions both go through the trapezoidal rule, and
+``Psi_c`` holds the small penetration of the discrete solution only.
+
+The external work ``W = W_b - W_c + W_o + (Psi_N - Psi_N,0)`` (loads, supports, moving
+obstacles; ``Psi_N`` the penalty pairs' normal spring energy) then equals
+``Psi + Psi_c + Phi_d + Phi_f`` to O(step^2) along a path, while a step that jumps across a
+snap-back to a far branch violates it at O(1).
 """
 
 from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import numpy as np
 
 from mpi4py import MPI
 
@@ -28,16 +65,76 @@ from dolfinx import fem
 from contactdamage import compat
 
 
+@dataclass
+class Energies:
+    """The energies after a step (J, or J/m in 2D: per unit thickness times the thickness)."""
+
+    external_work: float
+    stored_energy: float
+    contact_energy: float
+    damage_dissipation: float
+    friction_dissipation: float
+
+    @property
+    def error(self) -> float:
+        """``|W - Psi - Psi_c - Phi_d - Phi_f| / |W|`` (0 before any work is done)."""
+        rest = (self.stored_energy + self.contact_energy + self.damage_dissipation
+                + self.friction_dissipation)
+        return abs(self.external_work - rest) / abs(self.external_work) \
+            if self.external_work else 0.0
+
+
+def _interface_forms(contact, thickness):
+    """UFL of one contact object's pairs (see the module notes).
+
+    Returns:
+        ``(normal_energy, other_energy, dissipation, force, resultants)``: the penalty pairs'
+        normal spring energy, the rest of ``Psi_c``, ``Phi_f`` of the step, the residual
+        part of the tractions that go through the trapezoidal rule (the normal ones of
+        Nitsche's pairs are in the contact residual already; the tangential ones of
+        penalty pairs are subtracted back: ``force`` is the penalty normal term), and per
+        moving rigid obstacle its trapezoidal traction resultant (forms per component).
+    """
+    v = ufl.TestFunction(contact.problem.V)
+    normal_energy = other_energy = dissipation = penalty_normal = 0
+    resultants = []
+    for pair in contact.pairs:
+        k, ds = pair.stiffness, pair.ds
+        penalty = pair.spec.method == "penalty"
+        penetration = ufl.conditional(ufl.lt(pair.gap, 0), -pair.gap, 0)
+        spring = 0.5 * k * penetration**2 * thickness * ds
+        traction = 0 if penalty else pair.pressure * pair.normal
+        if penalty:
+            normal_energy += spring
+            penalty_normal += -pair.pressure * ufl.dot(pair.normal, v) * thickness * ds
+        else:
+            other_energy += spring
+        if pair.spec.friction > 0:
+            t_T, x = pair.tangential_traction, pair.friction_trial
+            if penalty:
+                other_energy += ufl.dot(t_T, t_T) / (2 * k) * thickness * ds
+            dissipation += ufl.dot(t_T, x - t_T) / k * thickness * ds
+            traction = traction + t_T
+        obstacle = getattr(pair, "obstacle", None)  # None: a two-body pair
+        if obstacle is not None and np.any(obstacle.motion) and not isinstance(traction, int):
+            resultants.append((obstacle, [fem.form(traction[i] * thickness * ds)
+                                          for i in range(len(obstacle.motion))]))
+    return normal_energy, other_energy, dissipation, penalty_normal, resultants
+
+
+def _form(expression):
+    """``fem.form`` of a UFL form, or None for the 0 of an empty sum."""
+    return None if isinstance(expression, int) else fem.form(expression)
+
+
 class EnergyBalance:
-    """Work on the bulk, stored energy and damage dissipation of the converged steps.
+    """The energies of the converged steps (see the module notes).
 
     Args:
         problem: The damage problem; :meth:`record` is called after each committed step.
 
     Attributes:
-        work: ``W`` (J, or J/m in 2D: per unit thickness times the thickness).
-        stored: ``Psi`` of the last committed state.
-        dissipated: ``Phi_d``.
+        stored: ``Psi`` of the bulk at the last committed state.
     """
 
     def __init__(self, problem):
@@ -58,13 +155,59 @@ class EnergyBalance:
         self._f = fem_petsc.create_vector(p.internal_form)
         self._f_prev = self._f.duplicate()
         self._f_prev.zeroEntries()
-        self.work = self.stored = self.dissipated = 0.0
+        # The contact objects: rigid obstacles, then two bodies (each may be None).
+        self._contacts = [(c, pairing) for c, pairing in ((p.contact, False), (p.pairing, True))
+                          if c is not None]
+        self._normal_energy, self._other_energy, self._friction = [], [], []
+        self._resultants = []
+        self._rigid_trapezoid = self._pairing_normal = None
+        for c, pairing in self._contacts:
+            normal, other, friction, penalty_normal, resultants = _interface_forms(c, t)
+            self._normal_energy.append(_form(normal))
+            self._other_energy.append(_form(other))
+            self._friction.append(_form(friction))
+            self._resultants += resultants
+            if pairing:  # added through (I - P)^T after the pairing's residual
+                self._pairing_normal = _form(-penalty_normal)
+            else:
+                self._rigid_trapezoid = fem.form(c.residual if isinstance(penalty_normal, int)
+                                                 else c.residual - penalty_normal)
+        self._c = self._f.duplicate()
+        self._c_prev = self._f.duplicate()
+        self._c_prev.zeroEntries()
+        self._F_prev = [np.zeros(len(ob.motion)) for ob, _ in self._resultants]
+        self._lam_prev = 0.0
+        self.bulk_work = self.obstacle_work = self.contact_work = 0.0
+        self.stored = self.damage = self.friction = 0.0
 
     def _scalar(self, form) -> float:
         return self.problem.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
 
-    def record(self) -> tuple[float, float, float]:
-        """Add the step just committed; returns ``(W, Psi, Phi_d)``. Collective."""
+    def _as_stepped(self):
+        """The friction forms evaluated on the step just committed (see friction.py)."""
+        stack = contextlib.ExitStack()
+        for c, _ in self._contacts:
+            stack.enter_context(c.friction._as_stepped())
+        return stack
+
+    def _trapezoid_forces(self) -> PETSc.Vec:
+        """``c``: the contact forces on the dofs that go through the trapezoidal rule: minus
+        the contact residual, less the penalty pairs' normal springs."""
+        p, c = self.problem, self._c
+        with c.localForm() as local:
+            local.set(0.0)
+        if self._rigid_trapezoid is not None:
+            fem_petsc.assemble_vector(c, self._rigid_trapezoid)
+        c.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if p.pairing is not None:
+            p.pairing.add_residual(c)
+            if self._pairing_normal is not None:
+                p.pairing.add_traction(c, self._pairing_normal)
+        c.scale(-1.0)
+        return c
+
+    def record(self) -> Energies:
+        """Add the step just committed. Collective."""
         p = self.problem
         f = self._f
         with f.localForm() as local:
@@ -74,15 +217,34 @@ class EnergyBalance:
         du = compat.petsc_vec(p.u).copy()
         du.axpy(-1.0, compat.petsc_vec(self.u_prev))
         self._f_prev.axpy(1.0, f)
-        self.work += 0.5 * self._f_prev.dot(du)  # owned entries: each dof counted once
-        du.destroy()
-        self.dissipated += self._scalar(self._dissipation)
+        self.bulk_work += 0.5 * self._f_prev.dot(du)  # owned entries: each dof counted once
+        self.damage += self._scalar(self._dissipation)
         self.stored = self._scalar(self._stored)
         f.copy(self._f_prev)
+        contact_energy = normal_spring = 0.0
+        if self._contacts:
+            lam = float(p.load_factor.value)
+            with self._as_stepped():
+                c = self._trapezoid_forces()
+                self._c_prev.axpy(1.0, c)
+                self.contact_work += 0.5 * self._c_prev.dot(du)
+                c.copy(self._c_prev)
+                for i, (obstacle, forms) in enumerate(self._resultants):
+                    F = np.array([self._scalar(form) for form in forms])
+                    step = obstacle.motion_scale(lam) - obstacle.motion_scale(self._lam_prev)
+                    self.obstacle_work += 0.5 * (self._F_prev[i] + F) @ obstacle.motion * step
+                    self._F_prev[i] = F
+                normal_spring = sum(self._scalar(f) for f in self._normal_energy if f is not None)
+                contact_energy = normal_spring + sum(self._scalar(f)
+                                                     for f in self._other_energy if f is not None)
+                self.friction += sum(self._scalar(f) for f in self._friction if f is not None)
+            self._lam_prev = lam
+        du.destroy()
         self.u_prev.x.array[:] = p.u.x.array
         self.D_prev.x.array[:] = p.D.x.array
-        return self.work, self.stored, self.dissipated
+        work = self.bulk_work - self.contact_work + self.obstacle_work + normal_spring
+        return Energies(work, self.stored, contact_energy, self.damage, self.friction)
 
     def destroy(self) -> None:
-        self._f.destroy()
-        self._f_prev.destroy()
+        for vec in (self._f, self._f_prev, self._c, self._c_prev):
+            vec.destroy()

@@ -138,7 +138,8 @@ class Friction:
             the slave (``- int t_T . T v``, the counterpart feels its reaction) and Nitsche's
             slave-only consistency part (``0`` for penalty). Their sum is the residual.
 
-        Sets ``pair.tangential_traction`` (UFL vector ``t_T``), ``pair.slip`` (``du_T``),
+        Sets ``pair.tangential_traction`` (UFL vector ``t_T``), ``pair.friction_trial``
+        (the trial traction it projects), ``pair.slip`` (``du_T``),
         ``pair.trial_excess`` (``|trial| - mu p``, > 0 where slipping) and ``pair.mu_p``.
         """
         self._allocate()
@@ -173,6 +174,7 @@ class Friction:
             term = -ufl.dot(traction, ufl.dot(T, v)) * t * pair.ds
             own = theta / gamma_h * ufl.dot(traction - sigma_T(u), sigma_T(v)) * t * pair.ds
         pair.tangential_traction = traction
+        pair.friction_trial = trial
         pair.slip = slip
         pair.mu_p = radius
         pair.trial_excess = ufl.sqrt(ufl.dot(trial, trial) + eps * eps) - radius

@@ -247,6 +247,8 @@ class ResultsWriter:
             "sigma_yy_max_abs": gmax(np.abs(fields["sigma_yy"])),
             "von_mises_max": gmax(fields["von_mises"]),
             "peak_force": max(forces, default=0.0),
+            # The worst step of the energy balance (contactdamage.energy): small on a path.
+            "energy_error": max((r.energy_error for r in result.history), default=0.0),
             **({"control": result.history[-1].control if result.history else 0.0}
                if p.scene.control is not None else {}),
             **contact,

@@ -370,7 +370,7 @@ class TwoBodyContact(contact.FacetTerms):
             terms.append(-pressure * ufl.dot(nu, v) * t * dsi)  # the traction: through P^T
             pair = types.SimpleNamespace(
                 index=i, key=f"contact[{i}]", spec=c, tag=tag, ds=dsi,
-                facets=p.mesh_data.facet_tags.find(tag), normal=nu, gap=gap,
+                facets=p.mesh_data.facet_tags.find(tag), normal=nu, gap=gap, stiffness=k,
                 pressure=pressure, trial_pressure=trial)
             if c.friction > 0:
                 traction, own = self.friction.term(pair, nu, k, pressure, n, theta,
@@ -424,15 +424,20 @@ class TwoBodyContact(contact.FacetTerms):
         r.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         return r
 
+    def add_traction(self, b: PETSc.Vec, form) -> None:
+        """``b += (I - P)^T r`` for an interface term ``r`` (a form on slave test
+        functions): the slave's part, and its reaction on the master's points."""
+        r = self._assemble(form)
+        self.P.multTranspose(r, self._tmp)
+        b.axpy(1.0, r)
+        b.axpy(-1.0, self._tmp)
+
     def add_residual(self, b: PETSc.Vec) -> None:
         """``b += (I - P)^T r + r_s`` (after the bulk's reverse scatter, before ``set_bc``).
 
         ``r`` is the interface traction, ``r_s`` Nitsche's slave-only term (if any).
         """
-        r = self._assemble(self.residual_form)
-        self.P.multTranspose(r, self._tmp)
-        b.axpy(1.0, r)
-        b.axpy(-1.0, self._tmp)
+        self.add_traction(b, self.residual_form)
         if self.slave_forms is not None:
             b.axpy(1.0, self._assemble(self.slave_forms[0]))
 

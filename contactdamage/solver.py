@@ -11,6 +11,7 @@ retried; after ``max_step_cuts`` successive cuts the run stops and says why.
 
 from __future__ import annotations
 
+import collections
 import math
 import time
 from collections.abc import Callable
@@ -82,6 +83,12 @@ BACKTRACKS = 4
 HOLD_SWEEPS = 20
 HOLD_TOLERANCE = 1e-3
 
+# A run creeps, and stops, when its last CREEP_WINDOW converged steps together made less
+# than CREEP_FRACTION of one nominal step (Progress): 429 steps at 4e-6 of the load had
+# taken 6.5 minutes to go nowhere (docs/stability.md).
+CREEP_WINDOW = 50
+CREEP_FRACTION = 0.05
+
 
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
@@ -108,9 +115,14 @@ class StepRecord:
     D_max: float
     wall_time_s: float
     control: float = math.nan  # the control quantity (a history column with [control] only)
-    external_work: float = math.nan  # work on the bodies by all forces on them (J, J/m in 2D)
+    # Energies (J, J/m in 2D; contactdamage.energy): the work of the loads, supports and
+    # moving obstacles, the bulk's and the contact springs' stored energy, the dissipation.
+    external_work: float = math.nan
     stored_energy: float = math.nan
+    contact_energy: float = math.nan
     damage_dissipation: float = math.nan
+    friction_dissipation: float = math.nan
+    energy_error: float = math.nan  # |W - Psi - Psi_c - Phi_d - Phi_f| / |W|
     held_points: int = 0  # points held at a kink of the damage law (mazars.CyclingPoints)
     held_gap: float = 0.0  # the largest gap between a held damage and its law
 
@@ -596,6 +608,9 @@ class DissipationControl:
         _set_from_options(self.ksp, prefix, _linear_solver_options(s.linear_solver))
         self.test = NewtonTest(-1.0)
         self.residuals: list[tuple[float, float]] = []
+        # An iterate that dissipates next to nothing may not change the load factor by more
+        # (the run sets it; a nominal load step by default).
+        self.max_load_change = 1.0 / problem.scene.loading.steps
 
     def solve(self, lam: float, dtau: float) -> tuple[float, int]:
         """Newton from the current state and the load factor guess ``lam``.
@@ -611,7 +626,8 @@ class DissipationControl:
         self.test.set_scale(s, solver.internal_force_norm())
         x = solver.state_vector()
         dx = x.duplicate()
-        h = 1e-6 / p.scene.loading.steps
+        nominal = 1.0 / p.scene.loading.steps
+        h = 1e-6 * nominal
         step_norm = np.inf
         self.residuals = []
         self.test.residuals = []
@@ -654,6 +670,16 @@ class DissipationControl:
                 if slope == 0 or not math.isfinite(slope):
                     break
                 dlam = (gap - self.c.dot(self.a)) / slope
+                if it > 0 and abs(dlam) > self.max_load_change and gap < -0.9 * dtau:
+                    # A Newton update on, next to nothing dissipates yet, and the linearised
+                    # constraint asks for more than a load step's change of the load factor:
+                    # the points that would dissipate are below their threshold (an elastic
+                    # stretch of the path), which the linearisation cannot see; it would
+                    # jump far past it.
+                    raise NothingToDissipate(
+                        f"the step would have to change the load factor by {dlam:.3g}, more "
+                        f"than a load step would, to dissipate {dtau:.3g} J/m (an elastic "
+                        f"stretch)")
                 dx.set(0.0)
                 dx.axpy(-1.0, self.a)
                 dx.axpy(-dlam, self.b)
@@ -680,8 +706,8 @@ class DissipationControl:
             dx.destroy()
         fnorm, gap = self.residuals[-1]
         raise StepFailure(f"dissipation-controlled Newton failed after {len(self.residuals) - 1} "
-                          f"iterations: residual {fnorm:.2e} N (tolerance {self.test.atol:.2e} "
-                          f"N), dissipation off by {abs(gap):.2e} of {dtau:.2e} J/m")
+                          f"iterations: residual {fnorm:.2e} N (tolerance {self.test.loose:.2e} "
+                          f"N once settled), dissipation off by {abs(gap):.2e} of {dtau:.2e} J/m")
 
     def destroy(self) -> None:
         for obj in (self.ksp, self.F, self.F_lam, self.a, self.b, self.c):
@@ -998,10 +1024,11 @@ def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes
     """The history row of a converged, committed step (collective)."""
     disp, force = problem.load_point()
     d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)), op=MPI.MAX)
-    work, stored, dissipated = balance.record()
+    e = balance.record()
     held, denied = problem.held_points()
     return StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                      time.perf_counter() - start, control, work, stored, dissipated,
+                      time.perf_counter() - start, control, e.external_work, e.stored_energy,
+                      e.contact_energy, e.damage_dissipation, e.friction_dissipation, e.error,
                       held, denied)
 
 
@@ -1015,6 +1042,32 @@ def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
     if problem.pairing is not None:
         problem.pairing.transfer(u_vec)
     problem.sync_coefficients()
+
+
+class Progress:
+    """How far the last steps took a run, each relative to its nominal step: tells a run
+    that creeps (converged steps that stay cut to a sliver of their size) from one that
+    moves.
+
+    A load step's size is its load increment over ``1 / loading.steps``; a
+    dissipation-controlled step's, its dissipation over the one a step was given when
+    dissipation control began.
+    """
+
+    def __init__(self, window: int = CREEP_WINDOW):
+        self.sizes: collections.deque[float] = collections.deque(maxlen=window)
+
+    def add(self, size: float) -> None:
+        self.sizes.append(abs(size))
+
+    def creeping(self) -> str:
+        """Why the run must stop ("" to go on): its last steps together made less than
+        :data:`CREEP_FRACTION` of one nominal step."""
+        window = self.sizes.maxlen
+        if len(self.sizes) < window or sum(self.sizes) >= CREEP_FRACTION:
+            return ""
+        return (f"no progress: the last {window} steps together made {sum(self.sizes):.2g} of "
+                f"one nominal step (each cut to {max(self.sizes):.1e} of it or less)")
 
 
 def _budget_spent(s, steps: int, start: float) -> str:
@@ -1069,16 +1122,24 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
     stored = 0.0  # elastic energy of the last converged step
     followed = False  # the last step was dissipation-controlled
     elastic_at = -1.0  # where dissipation control last found nothing to dissipate
+    elastic_cuts = 0  # the load-step cuts in a row when it did
     result = RunResult(converged=True, reason="reached load factor 1")
+    progress = Progress()
     start = time.perf_counter()
     try:
         while lam < 1.0 - 1e-12:
             if attempt is not None:
                 attempt()
-            spent = _budget_spent(s, step, start)
+            creeping = progress.creeping()
+            spent = _budget_spent(s, step, start) or creeping
             if spent:
                 result.converged = False
                 result.reason = f"stopped at load factor {lam:.6g}: {spent}"
+                if creeping:
+                    result.reason += (_snap_back_hint(result.history) if problem.newton else
+                                      "; the staggered loop cannot settle this stretch of the "
+                                      "path (solver.scheme = \"newton\" solves u and damage "
+                                      "together)")
                 break
             controlled = dtau > 0  # dissipation control
             u_prev.copy(u_vec)
@@ -1102,6 +1163,9 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             problem.begin_step()
             try:
                 if controlled:
+                    # An elastic stretch is called once at a load factor: back there (a
+                    # load step failed or jumped since) the constraint has the last word.
+                    arc.max_load_change = math.inf if elastic_at == lam else nominal
                     target, snes_its = arc.solve(target, dtau)
                     for _ in _hold_sweeps(problem):
                         target, its = arc.solve(target, dtau)
@@ -1123,10 +1187,13 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     log("  dissipation control overshot the end: load control for the last step")
                     continue
                 if isinstance(failure, NothingToDissipate):
-                    dtau, dlam, elastic_at = 0.0, nominal, lam
+                    if elastic_at != lam:
+                        dlam = nominal
+                    dtau, elastic_at, elastic_cuts = 0.0, lam, cuts_in_a_row
                     log(f"  {failure}: load control from here")
                     continue
-                if (not controlled and arc is not None and elastic_at != lam
+                if (not controlled and arc is not None
+                        and (elastic_at != lam or cuts_in_a_row > elastic_cuts)
                         and problem.largest(problem.committed.D) > 1e-9):
                     # The peak, or a snap-back: let the dissipation drive the step instead.
                     dtau = dtau_nominal = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
@@ -1172,6 +1239,8 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
             followed = controlled
             dissipated += step_dissipation
             dtau_increment = step_dissipation
+            progress.add(step_dissipation / dtau_nominal if controlled
+                         else lam_increment / nominal)
             if controlled:
                 # Loading again, with little damage: the load factor takes over again.
                 rising = rising + 1 if lam_increment >= 0.5 * nominal else 0
@@ -1238,11 +1307,17 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
     lam, lam_increment, lam_peak, force_peak = 0.0, 0.0, 0.0, 0.0
     cuts_in_a_row, total_cuts, step = 0, 0, 0
     result = RunResult(converged=True, reason=f"reached the control value {ctl.value:.6g}")
+    progress = Progress()
     start = time.perf_counter()
     try:
         while c < final * (1 - 1e-12):
             if attempt is not None:
                 attempt()
+            spent = _budget_spent(s, step, start) or progress.creeping()
+            if spent:
+                result.converged = False
+                result.reason = f"stopped at control {sign * c:.6g}: {spent}"
+                break
             target = min(final, c + dc)
             controlled.target = target - c if incremental else sign * target
             u_prev.copy(u_vec)
@@ -1276,6 +1351,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
             increment.axpy(-1.0, u_prev)
             u_vec.copy(u_prev)
             c_increment, c = target - c, target
+            progress.add(c_increment / nominal)
             lam_increment, lam = controlled.lam - lam, controlled.lam
             lam_peak = max(lam_peak, lam)
             cuts_in_a_row = 0

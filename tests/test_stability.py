@@ -18,6 +18,9 @@ from test_control import closed_form, weak_bar, weak_bar_scene  # noqa: F401 (fi
 
 from mpi4py import MPI
 
+import ufl
+from dolfinx import fem
+
 from contactdamage import cli, compat
 from contactdamage import solver as solvers
 from contactdamage.geometry import build_mesh
@@ -185,9 +188,14 @@ def test_dissipation_control_follows_the_snap_back(shared_tmp, weak_bar):  # noq
 
 
 def balance_error(rows) -> float:
-    """Largest |W - Psi - Phi_d| / W over the steps of a history."""
-    W, Psi, Phi = rows["external_work"], rows["stored_energy"], rows["damage_dissipation"]
-    return float(np.max(np.abs(W - Psi - Phi) / np.abs(W)))
+    """Largest |W - Psi - Psi_c - Phi_d - Phi_f| / W over the steps of a history, from its
+    columns (the energy_error column is the same, computed by the run)."""
+    W = rows["external_work"]
+    rest = (rows["stored_energy"] + rows["contact_energy"] + rows["damage_dissipation"]
+            + rows["friction_dissipation"])
+    errors = np.abs(W - rest) / np.abs(W)
+    np.testing.assert_allclose(errors, rows["energy_error"], rtol=1e-6, atol=1e-12)
+    return float(np.max(errors))
 
 
 def test_energy_balance_converges_with_the_step(shared_tmp):
@@ -206,6 +214,36 @@ def test_energy_balance_converges_with_the_step(shared_tmp):
         errors.append(balance_error(rows))
     assert errors[0] < 1e-2
     assert errors[1] < 0.35 * errors[0]
+
+
+def test_bulk_balance_error_is_the_closed_form_remainder():
+    """For the secant law the trapezoidal balance W_b - Psi - Phi_d leaves, summed over the
+    steps, exactly -1/4 int dD de:C:de (contactdamage.energy): the softening block's
+    balance error is that remainder to rounding, step by step."""
+    scene = load_scene("block_compression", ["geometry.mesh_size=0.25", "loading.steps=20"])
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=scene.dim))
+    u_old, D_old = fem.Function(problem.V), fem.Function(problem.Q)
+    de = ufl.sym(ufl.grad(problem.u - u_old))
+    remainder = fem.form(sum(
+        0.25 * (problem.D - D_old) * ufl.inner(problem.effective_stress(problem.u - u_old,
+                                                                        b.params), de)
+        * problem.thickness * problem.dx(b.tag) for b in problem.bodies))
+    rows = []
+
+    def on_step(record):
+        step = problem.comm.allreduce(fem.assemble_scalar(remainder), op=MPI.SUM)
+        u_old.x.array[:] = problem.u.x.array
+        D_old.x.array[:] = problem.D.x.array
+        total = (rows[-1][1] if rows else 0.0) + step
+        rows.append((record.external_work - record.stored_energy - record.damage_dissipation,
+                     total))
+
+    result = solvers.run_load_steps(problem, on_step, log=lambda line: None)
+    problem.destroy()
+    assert result.converged
+    gap, remainder_sum = np.array(rows).T
+    assert remainder_sum[-1] > 1e-3 * result.history[-1].external_work  # damage grew
+    np.testing.assert_allclose(gap, -remainder_sum, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.serial
@@ -238,8 +276,10 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
 @pytest.mark.slow
 def test_punch_reaches_its_full_indentation(shared_tmp):
     """The built-in punch (gradient model, monolithic Newton), as a user runs it, passes its
-    peak, crushes under the punch and reaches the full 1 mm (measured: 713 steps, 160 s,
-    the force at the end 1.3 % of its 0.95 MN peak, the balance 3.6e-3 at the end)."""
+    peak, crushes under the punch and reaches the full 1 mm (measured: 718 steps, 86 s,
+    the force at the end 1.3 % of its 0.95 MN peak, the balance 3.6e-3 at the end). It
+    stopped at 0.628 mm before an elastic stretch was handed to load control
+    (docs/stability.md, 7)."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "punch_full", quiet=True)
     assert summary["converged"], summary["reason"]
@@ -248,9 +288,29 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     force = np.abs(rows["force"])
     assert rows["displacement"][-1] == pytest.approx(1e-3)
     assert np.argmax(force) < len(force) // 2 and force[-1] < 0.05 * force.max()
-    W, Psi, Phi = rows["external_work"], rows["stored_energy"], rows["damage_dissipation"]
-    assert abs(W[-1] - Psi[-1] - Phi[-1]) < 1e-2 * W[-1]
+    assert rows["energy_error"][-1] < 1e-2
     assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", [
+    ["contact.1.radius=0.08", "contact.1.centre=[0.1, 0.18]"],  # R = 80 mm
+    ["geometry.mesh_size=0.0125"],
+])
+def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
+    """The punch with another radius (80 mm) or mesh (12.5 mm) passes its peak and reaches
+    the full 1 mm too (measured: 737 steps, 93 s; 771 steps, 77 s). Not yet met: the
+    friction of the base at 0.3 (stops at 0.37 mm: points cycling between loading and
+    unloading that the held points do not settle), a 1.5 mm indentation (stops at 0.67 of
+    it) and the local model (0.21 mm): docs/stability.md."""
+    scene = load_scene("punch", ["output.fields=false", "output.plots=false", *variant])
+    folder = shared_tmp / ("punch_" + "_".join(v.split("=")[0] for v in variant))
+    summary = run_scene(scene, folder, quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
+    force = np.abs(rows["force"])
+    assert rows["displacement"][-1] == pytest.approx(1e-3)
+    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.1 * force.max()
 
 
 def _elastic_punch(extra: list[str]):
@@ -291,6 +351,38 @@ def test_step_budget_stops_the_run(shared_tmp, capsys):
     summary = load_summary(shared_tmp / "budget")
     assert summary["steps"] == 3
     assert "step budget (solver.max_steps = 3)" in summary["reason"]
+
+
+def test_creeping_is_told_from_progress():
+    w = solvers.CREEP_WINDOW
+    progress = solvers.Progress()
+    for _ in range(w - 1):
+        progress.add(1e-4)
+    assert not progress.creeping()  # too few steps to tell
+    progress.add(-1e-4)  # a step back along a snap-back counts by its size
+    assert "no progress: the last 50 steps together made 0.005 of one nominal step" \
+        in progress.creeping()
+    progress.add(0.5)  # one good step among them is progress
+    assert not progress.creeping()
+
+
+@pytest.mark.serial
+def test_a_creeping_run_stops_and_says_why(shared_tmp):
+    """The gradient notched bar past its peak under the plain staggered loop (no
+    acceleration): its load steps converge but stay cut to a sliver of their size (before
+    the rule: 245 steps in 120 s, until the wall-time limit stopped it). The run now stops
+    once 50 steps in a row have made less than 5 % of one nominal step together (measured:
+    58 steps, 44 s) and names what to try. Serial: on 2 ranks the creep starts elsewhere."""
+    code = cli.main(["run", "notched_bar", "--out", str(shared_tmp / "creep"), "--quiet",
+                     "--set", "geometry.mesh_size=0.01", "--set", "loading.value=4e-5",
+                     "--set", "loading.steps=10", "--set", 'solver.damage_acceleration="none"',
+                     "--set", "output.fields=false", "--set", "output.plots=false"])
+    assert code == cli.EXIT_NOT_CONVERGED
+    summary = load_summary(shared_tmp / "creep")
+    assert "no progress: the last 50 steps" in summary["reason"]
+    assert 'solver.scheme = "newton"' in summary["reason"]
+    assert summary["steps"] < 100
+    assert 0.5 < summary["load_factor"] < 0.8  # past the peak (0.5), far from the end
 
 
 def load_summary(folder):

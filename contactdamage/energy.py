@@ -152,6 +152,12 @@ class EnergyBalance:
                             * (p.D - self.D_prev) * t * p.dx(b.tag))
         self._stored = fem.form(stored)
         self._dissipation = fem.form(dissipation)
+        de = ufl.sym(ufl.grad(p.u - self.u_prev))
+        self._remainder = fem.form(sum(
+            0.25 * (p.D - self.D_prev) * ufl.inner(p.effective_stress(p.u - self.u_prev,
+                                                                      b.params), de)
+            * t * p.dx(b.tag) for b in p.bodies))
+        self.remainder = 0.0  # the bulk's closed-form remainder, summed over the steps
         self._f = fem_petsc.create_vector(p.internal_form)
         self._f_prev = self._f.duplicate()
         self._f_prev.zeroEntries()
@@ -206,6 +212,25 @@ class EnergyBalance:
         c.scale(-1.0)
         return c
 
+    def step_too_coarse(self, tolerance: float) -> str:
+        """Why the step just solved (not yet committed) is too coarse for the energy
+        tolerance ("" if it is not). Collective.
+
+        Its closed-form remainder ``eta = 1/4 int dD de:C:de`` must be at most ``tolerance``
+        of the damage it dissipates, or keep the run's summed remainder within
+        ``tolerance`` of the bulk's energy after it. (The first damaging step from zero
+        strain has ``eta`` equal to its dissipation, whatever its size: the second test
+        is what it passes, once small enough.)
+        """
+        eta = self._scalar(self._remainder)
+        dissipated = self._scalar(self._dissipation)
+        energy = self._scalar(self._stored) + self.damage + dissipated
+        if eta <= tolerance * dissipated or self.remainder + eta <= tolerance * energy:
+            return ""
+        return (f"the step's energy remainder, {eta:.3g} J, is above solver.energy_tolerance "
+                f"= {tolerance:g} of the {dissipated:.3g} J it dissipates and would bring the "
+                f"run's to {(self.remainder + eta) / energy:.2g} of its energy")
+
     def record(self) -> Energies:
         """Add the step just committed. Collective."""
         p = self.problem
@@ -219,6 +244,7 @@ class EnergyBalance:
         self._f_prev.axpy(1.0, f)
         self.bulk_work += 0.5 * self._f_prev.dot(du)  # owned entries: each dof counted once
         self.damage += self._scalar(self._dissipation)
+        self.remainder += self._scalar(self._remainder)
         self.stored = self._scalar(self._stored)
         f.copy(self._f_prev)
         contact_energy = normal_spring = 0.0

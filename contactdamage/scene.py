@@ -167,6 +167,7 @@ class Solver:
     max_steps: int = 2000
     max_wall_time: float = 0.0
     kink_tolerance: float = 5e-2
+    energy_tolerance: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -621,6 +622,9 @@ def _check_solver(s: Solver) -> None:
     _one_of("solver.path", s.path, ("auto", "load"))
     if s.max_steps < 1:
         raise SceneError("solver.max_steps", f"must be >= 1, got {s.max_steps}")
+    if not 0 <= s.energy_tolerance < 1:
+        raise SceneError("solver.energy_tolerance", f"must be in [0, 1) (a share of the "
+                                                    f"work; 0: off), got {s.energy_tolerance}")
     if not 0 <= s.kink_tolerance < 1:
         raise SceneError("solver.kink_tolerance", f"must be in [0, 1) (a damage), got "
                                                   f"{s.kink_tolerance}")

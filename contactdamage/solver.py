@@ -94,6 +94,10 @@ class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
 
 
+class CoarseStep(StepFailure):
+    """A converged step too coarse for ``solver.energy_tolerance``: it is cut."""
+
+
 class NothingToDissipate(StepFailure):
     """A dissipation-controlled step found nothing left to damage: load control must go on."""
 
@@ -1179,6 +1183,10 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                         more, its = staggered_step(problem, solver, fixed_point)
                         iterations += more
                         snes_its += its
+                if s.energy_tolerance > 0:
+                    coarse = balance.step_too_coarse(s.energy_tolerance)
+                    if coarse:
+                        raise CoarseStep(coarse)
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)
@@ -1192,7 +1200,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     dtau, elastic_at, elastic_cuts = 0.0, lam, cuts_in_a_row
                     log(f"  {failure}: load control from here")
                     continue
-                if (not controlled and arc is not None
+                if (not controlled and arc is not None and not isinstance(failure, CoarseStep)
                         and (elastic_at != lam or cuts_in_a_row > elastic_cuts)
                         and problem.largest(problem.committed.D) > 1e-9):
                     # The peak, or a snap-back: let the dissipation drive the step instead.
@@ -1331,6 +1339,10 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 problem.contact.friction.predict(lam, controlled.lam)
             try:
                 iterations, snes_its = staggered_step(problem, controlled, fixed_point)
+                if s.energy_tolerance > 0:
+                    coarse = balance.step_too_coarse(s.energy_tolerance)
+                    if coarse:
+                        raise CoarseStep(coarse)
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)

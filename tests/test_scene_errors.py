@@ -113,6 +113,7 @@ HUGE = [
     (GOOD, ["--set", "output.profile_points=1000000000"],
      "output.profile_points: must be <= 100000"),
     (GOOD, ["--set", "solver.max_step_cuts=1000"], "solver.max_step_cuts: must be <= 50"),
+    (GOOD, ["--set", "solver.energy_tolerance=1.5"], "solver.energy_tolerance: must be in [0, 1)"),
     (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
     ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
      "geometry.lower_divisions: expected an integer"),

@@ -246,6 +246,32 @@ def test_bulk_balance_error_is_the_closed_form_remainder():
     np.testing.assert_allclose(gap, -remainder_sum, rtol=1e-9, atol=1e-12)
 
 
+def test_energy_tolerance_cuts_the_steps_it_needs(shared_tmp):
+    """solver.energy_tolerance cuts a step whose closed-form remainder is too large: the
+    softening block in 10 steps has an energy error of 1.4e-2 (measured); asked for 3e-3
+    it takes 19 steps, small where damage starts, and stays within the tolerance at every
+    step (measured 3.0e-3 at worst)."""
+    errors, steps = [], []
+    for tolerance in (0.0, 3e-3):
+        scene = load_scene("block_compression", [
+            "geometry.mesh_size=0.25", "loading.steps=10", f"solver.energy_tolerance={tolerance}",
+            "output.fields=false", "output.plots=false"])
+        summary = run_scene(scene, shared_tmp / f"e{tolerance}", quiet=True)
+        assert summary["converged"], summary["reason"]
+        rows = np.genfromtxt(shared_tmp / f"e{tolerance}" / "history.csv", delimiter=",",
+                             names=True)
+        assert rows["damage_dissipation"][-1] > 0.3 * rows["external_work"][-1]  # softened
+        errors.append(balance_error(rows))
+        steps.append(len(rows))
+        assert summary["energy_error"] == pytest.approx(errors[-1])
+    assert errors[0] > 3e-3 and steps[1] > steps[0]
+    # Each step keeps the summed remainder R within the tolerance of the bulk's energy
+    # E = Psi + Phi_d, or its own remainder within the tolerance of its dissipation; with
+    # W = E - R (no contact) the first gives R / W <= tol / (1 - tol), the second adds at
+    # most tol of the dissipation since. Measured: 2.997e-3.
+    assert errors[1] <= 3e-3 / (1 - 3e-3)
+
+
 @pytest.mark.serial
 def test_frictional_base_block_follows_its_softening(shared_tmp):
     """The built-in block on a frictional base, as a user runs it: Newton with
@@ -253,7 +279,8 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
     shortening goes back) to the end of the travel, where the force is a few per cent of
     its peak (measured 1.4 %). Points held at a kink of the damage law stay within
     solver.kink_tolerance of their law. The energy balance tells a path from a jump (a jump
-    breaks it by 0.2 to 4.5); measured 1.8e-2 at worst over the 147 steps.
+    breaks it by 0.2 to 4.5); measured 1.1e-2 at worst over the 229 steps, which the
+    scene's solver.energy_tolerance = 0.01 sizes (1.9e-2 over 143 steps without it).
 
     Serial only: on 2 ranks the first dissipation-controlled step already lands elsewhere
     within its tolerances (load factor 0.31167 against 0.31176, D_max 0.355 against
@@ -276,10 +303,9 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
 @pytest.mark.slow
 def test_punch_reaches_its_full_indentation(shared_tmp):
     """The built-in punch (gradient model, monolithic Newton), as a user runs it, passes its
-    peak, crushes under the punch and reaches the full 1 mm (measured: 718 steps, 86 s,
-    the force at the end 1.3 % of its 0.95 MN peak, the balance 3.6e-3 at the end). It
-    stopped at 0.628 mm before an elastic stretch was handed to load control
-    (docs/stability.md, 7)."""
+    peak, crushes under the punch and reaches the full 1 mm (measured: 87 steps, 27 s, the
+    force at the end 1.3 % of its 0.95 MN peak, the energy balance within 1.0e-2 at every
+    step, 4.1e-3 at the end; docs/stability.md, 7 and 11)."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "punch_full", quiet=True)
     assert summary["converged"], summary["reason"]
@@ -288,7 +314,7 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     force = np.abs(rows["force"])
     assert rows["displacement"][-1] == pytest.approx(1e-3)
     assert np.argmax(force) < len(force) // 2 and force[-1] < 0.05 * force.max()
-    assert rows["energy_error"][-1] < 1e-2
+    assert rows["energy_error"].max() < 1.1e-2
     assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
 
 
@@ -296,13 +322,13 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
 @pytest.mark.parametrize("variant", [
     ["contact.1.radius=0.08", "contact.1.centre=[0.1, 0.18]"],  # R = 80 mm
     ["geometry.mesh_size=0.0125"],
+    ["contact.0.friction=0.3"],
 ])
 def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
-    """The punch with another radius (80 mm) or mesh (12.5 mm) passes its peak and reaches
-    the full 1 mm too (measured: 737 steps, 93 s; 771 steps, 77 s). Not yet met: the
-    friction of the base at 0.3 (stops at 0.37 mm: points cycling between loading and
-    unloading that the held points do not settle), a 1.5 mm indentation (stops at 0.67 of
-    it) and the local model (0.21 mm): docs/stability.md."""
+    """The punch with another radius (80 mm), mesh (12.5 mm) or base friction (0.3) passes
+    its peak and reaches the full 1 mm too (measured: 101 steps, 38 s; 52 steps, 16 s; 87
+    steps, 36 s). Not yet met: a 1.5 mm indentation (stops at 0.60 of it) and the local
+    model (0.08 mm): docs/stability.md."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false", *variant])
     folder = shared_tmp / ("punch_" + "_".join(v.split("=")[0] for v in variant))
     summary = run_scene(scene, folder, quiet=True)

@@ -445,3 +445,19 @@ def test_parallel_monolithic_newton_gives_the_serial_history(tmp_path):
     assert len(s) == len(p) and s["D_max"][-1] > 0.2
     np.testing.assert_allclose(p["load_factor"], s["load_factor"], rtol=1e-8)
     np.testing.assert_allclose(p["force"], s["force"], rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_parallel_punch_gives_the_serial_path(tmp_path):
+    """The built-in punch (monolithic Newton, dissipation control, held points, the energy
+    tolerance) on 2 ranks: the same 87 steps, past the peak and through its snap-backs, as
+    serially. The dissipation-controlled load factors are unknowns met to the scene's
+    equilibrium tolerance (1e-5 of the internal forces), so 1e-6 is asked; measured: 2e-9
+    to 2e-8 on the load factors, 5e-11 on the work."""
+    from test_fe_damage import _run_serial_and_parallel
+
+    s, p = _run_serial_and_parallel(tmp_path, ["punch", "--set", "output.fields=false"])
+    assert len(s) == len(p) and s["load_factor"][-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(p["load_factor"], s["load_factor"], rtol=1e-6)
+    np.testing.assert_allclose(p["force"], s["force"], rtol=1e-6, atol=1e-6 * s["force"].max())
+    np.testing.assert_allclose(p["external_work"], s["external_work"], rtol=1e-6)

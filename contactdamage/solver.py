@@ -675,11 +675,11 @@ class DissipationControl:
                     break
                 dlam = (gap - self.c.dot(self.a)) / slope
                 if it > 0 and abs(dlam) > self.max_load_change and gap < -0.9 * dtau:
-                    # A Newton update on, next to nothing dissipates yet, and the linearised
-                    # constraint asks for more than a load step's change of the load factor:
-                    # the points that would dissipate are below their threshold (an elastic
-                    # stretch of the path), which the linearisation cannot see; it would
-                    # jump far past it.
+                    # After a Newton update next to nothing dissipates yet, and the
+                    # linearised constraint asks for more than a load step's change of the
+                    # load factor: the points that would dissipate are below their threshold
+                    # (an elastic stretch of the path), which the linearisation cannot see;
+                    # its update would jump far past it.
                     raise NothingToDissipate(
                         f"the step would have to change the load factor by {dlam:.3g}, more "
                         f"than a load step would, to dissipate {dtau:.3g} J/m (an elastic "

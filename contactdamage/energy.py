@@ -88,12 +88,12 @@ def _interface_forms(contact, thickness):
     """UFL of one contact object's pairs (see the module notes).
 
     Returns:
-        ``(normal_energy, other_energy, dissipation, force, resultants)``: the penalty pairs'
-        normal spring energy, the rest of ``Psi_c``, ``Phi_f`` of the step, the residual
-        part of the tractions that go through the trapezoidal rule (the normal ones of
-        Nitsche's pairs are in the contact residual already; the tangential ones of
-        penalty pairs are subtracted back: ``force`` is the penalty normal term), and per
-        moving rigid obstacle its trapezoidal traction resultant (forms per component).
+        ``(normal_energy, other_energy, dissipation, penalty_normal, resultants)``: the
+        penalty pairs' normal spring energy, the rest of ``Psi_c``, ``Phi_f`` of the step,
+        the penalty pairs' normal term of the residual (taken out of the trapezoidal
+        contact forces: those springs are integrated exactly), and per moving rigid
+        obstacle the resultant of its trapezoidal tractions (forms per component). Each
+        UFL entry is 0 where no pair contributes.
     """
     v = ufl.TestFunction(contact.problem.V)
     normal_energy = other_energy = dissipation = penalty_normal = 0
@@ -164,20 +164,22 @@ class EnergyBalance:
         # The contact objects: rigid obstacles, then two bodies (each may be None).
         self._contacts = [(c, pairing) for c, pairing in ((p.contact, False), (p.pairing, True))
                           if c is not None]
-        self._normal_energy, self._other_energy, self._friction = [], [], []
+        normal_energy = other_energy = friction = 0
         self._resultants = []
         self._rigid_trapezoid = self._pairing_normal = None
         for c, pairing in self._contacts:
-            normal, other, friction, penalty_normal, resultants = _interface_forms(c, t)
-            self._normal_energy.append(_form(normal))
-            self._other_energy.append(_form(other))
-            self._friction.append(_form(friction))
+            normal, other, phi_f, penalty_normal, resultants = _interface_forms(c, t)
+            normal_energy, other_energy = normal_energy + normal, other_energy + other
+            friction = friction + phi_f
             self._resultants += resultants
             if pairing:  # added through (I - P)^T after the pairing's residual
                 self._pairing_normal = _form(-penalty_normal)
             else:
                 self._rigid_trapezoid = fem.form(c.residual if isinstance(penalty_normal, int)
                                                  else c.residual - penalty_normal)
+        self._normal_energy = _form(normal_energy)
+        self._other_energy = _form(other_energy)
+        self._friction = _form(friction)
         self._c = self._f.duplicate()
         self._c_prev = self._f.duplicate()
         self._c_prev.zeroEntries()
@@ -260,10 +262,13 @@ class EnergyBalance:
                     step = obstacle.motion_scale(lam) - obstacle.motion_scale(self._lam_prev)
                     self.obstacle_work += 0.5 * (self._F_prev[i] + F) @ obstacle.motion * step
                     self._F_prev[i] = F
-                normal_spring = sum(self._scalar(f) for f in self._normal_energy if f is not None)
-                contact_energy = normal_spring + sum(self._scalar(f)
-                                                     for f in self._other_energy if f is not None)
-                self.friction += sum(self._scalar(f) for f in self._friction if f is not None)
+                if self._normal_energy is not None:
+                    normal_spring = self._scalar(self._normal_energy)
+                contact_energy = normal_spring
+                if self._other_energy is not None:
+                    contact_energy += self._scalar(self._other_energy)
+                if self._friction is not None:
+                    self.friction += self._scalar(self._friction)
             self._lam_prev = lam
         du.destroy()
         self.u_prev.x.array[:] = p.u.x.array

@@ -630,8 +630,7 @@ class DissipationControl:
         self.test.set_scale(s, solver.internal_force_norm())
         x = solver.state_vector()
         dx = x.duplicate()
-        nominal = 1.0 / p.scene.loading.steps
-        h = 1e-6 * nominal
+        h = 1e-6 / p.scene.loading.steps
         step_norm = np.inf
         self.residuals = []
         self.test.residuals = []
@@ -1074,6 +1073,15 @@ class Progress:
                 f"one nominal step (each cut to {max(self.sizes):.1e} of it or less)")
 
 
+def _check_step_size(balance: EnergyBalance, s) -> None:
+    """Raise :class:`CoarseStep` if the step just solved is too coarse for
+    ``solver.energy_tolerance`` (nothing to check when it is 0). Collective."""
+    if s.energy_tolerance > 0:
+        coarse = balance.step_too_coarse(s.energy_tolerance)
+        if coarse:
+            raise CoarseStep(coarse)
+
+
 def _budget_spent(s, steps: int, start: float) -> str:
     """Why the run must stop now ("" to go on): the step budget or the wall-time limit."""
     if steps >= s.max_steps:
@@ -1183,10 +1191,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                         more, its = staggered_step(problem, solver, fixed_point)
                         iterations += more
                         snes_its += its
-                if s.energy_tolerance > 0:
-                    coarse = balance.step_too_coarse(s.energy_tolerance)
-                    if coarse:
-                        raise CoarseStep(coarse)
+                _check_step_size(balance, s)
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)
@@ -1339,10 +1344,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
                 problem.contact.friction.predict(lam, controlled.lam)
             try:
                 iterations, snes_its = staggered_step(problem, controlled, fixed_point)
-                if s.energy_tolerance > 0:
-                    coarse = balance.step_too_coarse(s.energy_tolerance)
-                    if coarse:
-                        raise CoarseStep(coarse)
+                _check_step_size(balance, s)
             except StepFailure as failure:
                 _restore(problem, u_prev)
                 problem.set_load(lam)

@@ -7,7 +7,7 @@ it stopped, why. On Hertz the contact half-width and peak pressure are compared 
 closed form. Writes ``docs/results/stability.{csv,md,png}``.
 
     python benchmarks/stability.py            # the whole map (about 20 minutes)
-    python benchmarks/stability.py --only hertz
+    python benchmarks/stability.py --only hertz   # these studies' rows replaced, the rest kept
 """
 
 import argparse
@@ -85,10 +85,17 @@ def hertz_cells() -> list[tuple]:
 
 
 def friction_cells() -> list[tuple]:
-    return [("friction", "eccentric_blocks", f"{model} mu={mu:g}",
-             [f'model.regularisation="{model}"', f"contact.0.friction={mu}",
-              f"contact.1.friction={mu}"], 120, None)
-            for model in ("local", "gradient") for mu in (0.02, 0.1, 0.3, 0.5, 1.0)]
+    # At mu = 0.02 the blocks reach the limit of the pressure before its end: the staggered
+    # loop stops there (after about 150 s), Newton's dissipation control goes past it.
+    cells = [("friction", "eccentric_blocks", f"{model} mu={mu:g}",
+              [f'model.regularisation="{model}"', f"contact.0.friction={mu}",
+               f"contact.1.friction={mu}"], 240 if mu < 0.1 else 120, None)
+             for model in ("local", "gradient") for mu in (0.02, 0.1, 0.3, 0.5, 1.0)]
+    cells += [("friction", "eccentric_blocks", f"{model} newton mu=0.02",
+               [f'model.regularisation="{model}"', "contact.0.friction=0.02",
+                "contact.1.friction=0.02", 'solver.scheme="newton"'], 240, None)
+              for model in ("local", "gradient")]
+    return cells
 
 
 SCHEMES = {
@@ -179,6 +186,34 @@ def chart(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _read(path: Path) -> list[dict]:
+    """The rows of a map written before, with their types back."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        row["converged"] = row["converged"] == "True"
+        for key in ("load_factor", "time_s", "balance_error"):
+            row[key] = float(row[key])
+        for key in ("steps", "cuts", "newton_iterations", "staggered_iterations"):
+            row[key] = int(row[key])
+        for key in ("error_a", "error_p0"):
+            row[key] = float(row[key]) if row[key] else ""
+    return rows
+
+
+def _merged(old: list[dict], new: list[dict]) -> list[dict]:
+    """The old map with the studies run again replaced, in the old map's order."""
+    redone = {r["study"] for r in new}
+    out, placed = [], set()
+    for row in old:
+        if row["study"] not in redone:
+            out.append(row)
+        elif row["study"] not in placed:
+            out += [r for r in new if r["study"] == row["study"]]
+            placed.add(row["study"])
+    return out + [r for r in new if r["study"] not in placed]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=sorted(STUDIES), action="append",
@@ -194,6 +229,8 @@ def main() -> None:
                       f" λ {row['load_factor']:.3f} {row['time_s']:6.1f} s", flush=True)
     if MPI.COMM_WORLD.rank == 0:
         OUT.mkdir(parents=True, exist_ok=True)
+        if args.only and (OUT / "stability.csv").exists():
+            rows = _merged(_read(OUT / "stability.csv"), rows)
         with open(OUT / "stability.csv", "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=COLUMNS)
             writer.writeheader()

@@ -123,6 +123,154 @@ def free_body_motion(free: np.ndarray, num_bodies: int, gdim: int) -> tuple[np.n
     return moved, first[moved[0]]
 
 
+class _Motions:
+    """The rigid motions of a built problem's bodies and the rows of what holds them.
+
+    Collective. ``friction_holds=False`` counts a frictional contact as holding along its
+    normal only: the motions free then and held otherwise are held by friction alone.
+    """
+
+    def __init__(self, problem, friction_holds: bool = True):
+        from mpi4py import MPI
+
+        from dolfinx import fem
+
+        from contactdamage import compat
+
+        msh, V, comm = problem.mesh, problem.V, problem.comm
+        gdim, fdim = problem.gdim, msh.topology.dim - 1
+        bs = V.dofmap.index_map_bs
+        x = V.tabulate_dof_coordinates()[:, :gdim]
+        lo = np.array([comm.allreduce(float(v), op=MPI.MIN)
+                       for v in x.min(axis=0, initial=np.inf)])
+        hi = np.array([comm.allreduce(float(v), op=MPI.MAX)
+                       for v in x.max(axis=0, initial=-np.inf)])
+        self.centre = 0.5 * (lo + hi)
+        self.scale = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-300)
+        m, nb = num_motions(gdim), len(problem.bodies)
+        self.gdim, self.num_bodies = gdim, nb
+        modes = rigid_motions(x, self.centre, self.scale)  # (nodes, m, gdim)
+        self.modes = modes
+
+        # Which bodies each node belongs to (a glued interface node: two of them).
+        dofs = compat.dofmap_array(V)
+        member = np.zeros((len(x), nb), dtype=bool)
+        for k, body in enumerate(problem.bodies):
+            member[dofs[body.cells].ravel(), k] = True
+        self.member = member
+
+        rows = []
+
+        def axes(n: int) -> list[np.ndarray]:
+            """Every component: what a frictional contact or a glued node holds, (n, gdim)."""
+            return [np.broadcast_to(e, (n, gdim)) for e in np.eye(gdim)]
+
+        def along(nodes: np.ndarray, directions: np.ndarray, weights: np.ndarray) -> None:
+            """Rows ``sum_b weights[node, b] * directions . r_b`` at ``nodes``."""
+            motion = np.einsum("nmg,ng->nm", modes[nodes], directions)
+            rows.append((weights[:, :, None] * motion[:, None, :]).reshape(len(nodes), nb * m))
+
+        def held(normal: np.ndarray, friction: float, n: int) -> list[np.ndarray]:
+            """The directions a contact holds at ``n`` nodes."""
+            if friction == 0 or not friction_holds:
+                return [np.broadcast_to(normal, (n, gdim))]
+            return axes(n)
+
+        for bc in problem.bcs:
+            indices = bc.dof_indices()[0]
+            nodes, comps = indices // bs, indices % bs
+            along(nodes, np.eye(gdim)[comps], member[nodes].astype(float))
+        glued = np.flatnonzero(member.sum(axis=1) > 1)
+        for k in range(nb):
+            for j in range(k + 1, nb):
+                both = glued[member[glued, k] & member[glued, j]]
+                weights = np.zeros((len(both), nb))
+                weights[:, k], weights[:, j] = 1.0, -1.0
+                for direction in axes(len(both)):
+                    along(both, direction, weights)
+        contacts = [] if problem.contact is None else problem.contact.pairs
+        for pair in contacts:
+            nodes = fem.locate_dofs_topological(V, fdim, pair.facets)
+            _, normal = pair.obstacle.distance(x[nodes], 0.0)
+            for direction in held(normal, pair.spec.friction, len(nodes)):
+                along(nodes, direction, member[nodes].astype(float))
+        if problem.pairing is not None:
+            boundaries, tags = problem.mesh_data.boundaries, problem.mesh_data.facet_tags
+            for (_, spec), normal in zip(problem.pairing.entries, problem.pairing.normals,
+                                         strict=True):
+                slave = fem.locate_dofs_topological(V, fdim, tags.find(boundaries[spec.slave]))
+                master = fem.locate_dofs_topological(V, fdim,
+                                                     tags.find(boundaries[spec.master]))
+                # The master body: every body with a node on the master group (on any rank).
+                master_bodies = comm.allreduce(member[master].sum(axis=0), op=MPI.SUM) > 0
+                weights = member[slave].astype(float) \
+                    - master_bodies / max(1, master_bodies.sum())
+                for direction in held(normal, spec.friction, len(slave)):
+                    along(slave, direction, weights)
+
+        local = np.vstack(rows) if rows else np.zeros((0, nb * m))
+        self.gram = comm.allreduce(local.T @ local, op=MPI.SUM)
+
+    def nodal(self, motion: np.ndarray) -> np.ndarray:
+        """A motion of the bodies (``num_bodies * motions``,) at this rank's nodes, (N, gdim).
+
+        A node of several bodies (glued) moves as their mean: a free motion moves them alike.
+        """
+        coefficients = motion.reshape(self.num_bodies, -1)
+        per_body = np.einsum("nmg,bm->nbg", self.modes, coefficients)
+        count = np.maximum(self.member.sum(axis=1), 1)[:, None]
+        return np.einsum("nbg,nb->ng", per_body, self.member) / count
+
+
+def canonical_basis(free: np.ndarray) -> np.ndarray:
+    """A basis of the span of ``free`` (columns) in reduced row echelon form, as columns.
+
+    The span of the free motions has an arbitrary basis (rounding picks it); this one is
+    fixed by the span alone, and where single bodies' motions are free it is those motions
+    (the eccentric blocks: the lower block's translation along x, the upper block's).
+    """
+    rows = free.T.copy()
+    pivot_row = 0
+    for col in range(rows.shape[1]):
+        if pivot_row == len(rows):
+            break
+        best = pivot_row + int(np.argmax(np.abs(rows[pivot_row:, col])))
+        if abs(rows[best, col]) <= 1e-8:
+            continue
+        rows[[pivot_row, best]] = rows[[best, pivot_row]]
+        rows[pivot_row] /= rows[pivot_row, col]
+        for r in range(len(rows)):
+            if r != pivot_row:
+                rows[r] -= rows[r, col] * rows[pivot_row]
+        pivot_row += 1
+    rows[np.abs(rows) < 1e-12] = 0.0
+    return rows.T
+
+
+def sliding_modes(problem) -> tuple[list[np.ndarray], float]:
+    """The rigid motions that friction alone holds, at this rank's dofs (local and ghosts).
+
+    Collective. Where every contact node of such a motion slips, the Coulomb tangent has no
+    stiffness along it (a slipping node's traction mu p does not change with the slip) and
+    the Jacobian is singular there: :class:`contactdamage.solver.SlidingModeSearch` finds
+    these motions' amplitudes by a root search instead.
+
+    Returns:
+        The dof values of each motion (a basis in :func:`canonical_basis` form), in the
+        layout of ``problem.u.x.array`` (empty when no contact has friction), and the size
+        of the scene (its half diagonal, m).
+    """
+    with_friction = [c.spec.friction for c in
+                     ([] if problem.contact is None else problem.contact.pairs)]
+    if problem.pairing is not None:
+        with_friction += [spec.friction for _, spec in problem.pairing.entries]
+    if not any(mu > 0 for mu in with_friction):
+        return [], 0.0
+    held = _Motions(problem, friction_holds=False)
+    basis = canonical_basis(free_motions(held.gram))
+    return [held.nodal(basis[:, k]).ravel() for k in range(basis.shape[1])], held.scale
+
+
 def check_problem(problem) -> None:
     """Refuse a problem whose bodies some rigid motion moves with nothing to hold it.
 
@@ -132,80 +280,14 @@ def check_problem(problem) -> None:
         SceneError: Naming the body and the motion (a translation along x, a rotation
             about a point) that nothing holds.
     """
-    from mpi4py import MPI
-
-    from dolfinx import fem
-
-    from contactdamage import compat
-
-    msh, V, comm = problem.mesh, problem.V, problem.comm
-    gdim, fdim = problem.gdim, msh.topology.dim - 1
-    bs = V.dofmap.index_map_bs
-    x = V.tabulate_dof_coordinates()[:, :gdim]
-    lo = np.array([comm.allreduce(float(v), op=MPI.MIN) for v in x.min(axis=0, initial=np.inf)])
-    hi = np.array([comm.allreduce(float(v), op=MPI.MAX) for v in x.max(axis=0, initial=-np.inf)])
-    centre, scale = 0.5 * (lo + hi), max(0.5 * float(np.linalg.norm(hi - lo)), 1e-300)
-    m, nb = num_motions(gdim), len(problem.bodies)
-    modes = rigid_motions(x, centre, scale)  # (nodes, m, gdim)
-
-    # Which bodies each node belongs to (a glued interface node: two of them).
-    dofs = compat.dofmap_array(V)
-    member = np.zeros((len(x), nb), dtype=bool)
-    for k, body in enumerate(problem.bodies):
-        member[dofs[body.cells].ravel(), k] = True
-
-    rows = []
-
-    def axes(n: int) -> list[np.ndarray]:
-        """Every component: what a frictional contact or a glued node holds, (n, gdim) each."""
-        return [np.broadcast_to(e, (n, gdim)) for e in np.eye(gdim)]
-
-    def along(nodes: np.ndarray, directions: np.ndarray, weights: np.ndarray) -> None:
-        """Rows ``sum_b weights[node, b] * directions . r_b`` at ``nodes``."""
-        motion = np.einsum("nmg,ng->nm", modes[nodes], directions)
-        rows.append((weights[:, :, None] * motion[:, None, :]).reshape(len(nodes), nb * m))
-
-    for bc in problem.bcs:
-        indices = bc.dof_indices()[0]
-        nodes, comps = indices // bs, indices % bs
-        along(nodes, np.eye(gdim)[comps], member[nodes].astype(float))
-    glued = np.flatnonzero(member.sum(axis=1) > 1)
-    for k in range(nb):
-        for j in range(k + 1, nb):
-            both = glued[member[glued, k] & member[glued, j]]
-            weights = np.zeros((len(both), nb))
-            weights[:, k], weights[:, j] = 1.0, -1.0
-            for direction in axes(len(both)):
-                along(both, direction, weights)
-    contacts = [] if problem.contact is None else problem.contact.pairs
-    for pair in contacts:
-        nodes = fem.locate_dofs_topological(V, fdim, pair.facets)
-        _, normal = pair.obstacle.distance(x[nodes], 0.0)
-        weights = member[nodes].astype(float)
-        for direction in [normal] if pair.spec.friction == 0 else axes(len(nodes)):
-            along(nodes, direction, weights)
-    if problem.pairing is not None:
-        boundaries, tags = problem.mesh_data.boundaries, problem.mesh_data.facet_tags
-        for (_, spec), normal in zip(problem.pairing.entries, problem.pairing.normals,
-                                     strict=True):
-            slave = fem.locate_dofs_topological(V, fdim, tags.find(boundaries[spec.slave]))
-            master = fem.locate_dofs_topological(V, fdim, tags.find(boundaries[spec.master]))
-            # The master body: every body with a node on the master group (on any rank).
-            master_bodies = comm.allreduce(member[master].sum(axis=0), op=MPI.SUM) > 0
-            weights = member[slave].astype(float) \
-                - master_bodies / max(1, master_bodies.sum())
-            normals = [np.broadcast_to(normal, (len(slave), gdim))]
-            for direction in normals if spec.friction == 0 else axes(len(slave)):
-                along(slave, direction, weights)
-
-    local = np.vstack(rows) if rows else np.zeros((0, nb * m))
-    gram = comm.allreduce(local.T @ local, op=MPI.SUM)
-    free = free_motions(gram)
+    motions = _Motions(problem)
+    free = free_motions(motions.gram)
     if free.shape[1] == 0:
         return
-    moved, motion = free_body_motion(free, nb, gdim)
+    moved, motion = free_body_motion(free, motions.num_bodies, motions.gdim)
     names = [problem.bodies[k].name for k in moved]
-    what = describe(motion, centre, scale)  # the same words on every rank: gram is reduced
+    # The same words on every rank: the Gram matrix is reduced.
+    what = describe(motion, motions.centre, motions.scale)
     bodies = (f"body {names[0]!r}" if len(names) == 1 else
               "bodies " + ", ".join(repr(n) for n in names) + " together")
     raise SceneError("supports", f"nothing holds {bodies} against {what}: no support, "

@@ -25,7 +25,7 @@ from petsc4py import PETSc
 
 import dolfinx.fem.petsc as fem_petsc
 
-from contactdamage import compat
+from contactdamage import compat, rigid_modes
 from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
 
@@ -50,6 +50,9 @@ def _set_from_options(snes: PETSc.SNES | PETSc.KSP, prefix: str, defaults: dict)
 # run stops (a step that changes nothing would otherwise "converge" without iterating and
 # the stepping go round in circles at a snap-back).
 MIN_INCREMENT = 1e-9
+# A load-controlled run that stops once its displacement per load factor has grown this many
+# times over its initial (elastic) value is at a limit point of the load.
+LIMIT_SOFTENING = 20.0
 
 # A Newton update below this fraction of the solution is round-off: the iterate cannot get
 # closer, whatever its residual says (see NewtonTest).
@@ -251,6 +254,169 @@ def _newton_snes(comm, prefix: str, function: tuple, jacobian: tuple, solver,
     return snes
 
 
+# A sliding mode is singular when the Jacobian's stiffness along it, relative to its
+# diagonal there, is below this: one sticking contact node gives about k w / (N E t) >= 1e-4
+# for N <= 1e6 nodes (k = gamma E / h, gamma >= 1), and a mode that only slipping nodes
+# resist leaves the rounding of the bulk's K m = 0, about 1e-16 N.
+SINGULAR_MODE = 1e-9
+# The search is for Newton updates of small strain only: one that moves a point by more than
+# this fraction of the scene's size has lost its way (the step is cut as before).
+MODE_UPDATE_LIMIT = 1e-2
+# Gauss-Seidel sweeps over several singular modes; bracket doublings and residual
+# evaluations per root.
+MODE_SWEEPS = 4
+MODE_DOUBLINGS = 12
+MODE_EVALUATIONS = 40
+
+
+class SlidingModeSearch:
+    """A line-search pre-check for the rigid motions that friction alone holds.
+
+    Where every contact node holding such a motion (a block standing on friction) slips,
+    a slipping node's traction mu p does not change with its slip, so the Jacobian is
+    singular along the motion: the linear solve returns an arbitrary amount of it (10^6 m on
+    the eccentric blocks at mu = 0.02, docs/stability.md). The exact solution has one node
+    sticking, where the slip changes sign, inside a stick window of mu p / k (nanometres),
+    which Newton finds only by chance. This pre-check removes the singular modes from the
+    Newton update and finds their amplitudes by a root search instead: the residual along
+    such a mode is the sum of the friction forces on the bodies it moves, minus the load
+    along it, and it does not decrease with the amplitude (the friction resists), so a
+    bracket and the Illinois method find its root, the sticking node with it. The remaining
+    update is Newton's. Several singular modes are taken in Gauss-Seidel sweeps.
+
+    Args:
+        evaluate: The residual, ``evaluate(x, F)``.
+        matrix: The Jacobian, as assembled at the iterate the pre-check is called at.
+        modes: The sliding modes in the layout of the state vector, unit norm
+            (:func:`contactdamage.rigid_modes.sliding_modes`).
+        size: The scene's size (m), for :data:`MODE_UPDATE_LIMIT`.
+        test: The Newton test whose absolute tolerance the roots are found to.
+    """
+
+    def __init__(self, evaluate: Callable[[PETSc.Vec, PETSc.Vec], None], matrix: PETSc.Mat,
+                 modes: list[PETSc.Vec], size: float, test: NewtonTest):
+        self.evaluate = evaluate
+        self.matrix = matrix
+        self.modes = modes
+        self.size = size
+        self.test = test
+        self.F, self.w, self.trial, self.work = (modes[0].duplicate() for _ in range(4))
+        self.searches = 0  # Newton updates that had a singular mode
+
+    @staticmethod
+    def displacement_modes(problem: DamageProblem) -> tuple[list[PETSc.Vec], float]:
+        """The sliding modes as unit vectors of the displacement's dofs, and the scene's
+        size (none when nothing slides)."""
+        from dolfinx import fem
+
+        values, size = rigid_modes.sliding_modes(problem)
+        modes = []
+        for mode_values in values:
+            mode = fem.Function(problem.V)
+            mode.x.array[:] = mode_values
+            vec = compat.petsc_vec(mode).copy()
+            vec.scale(1.0 / vec.norm())
+            modes.append(vec)
+        return modes, size
+
+    def singular(self, J: PETSc.Mat) -> list[PETSc.Vec]:
+        """The combinations of the sliding modes along which ``J`` has no stiffness,
+        orthonormal."""
+        k = len(self.modes)
+        diagonal = J.getDiagonal()
+        diagonal.abs()
+        G, D = np.zeros((k, k)), np.zeros(k)
+        for j, m in enumerate(self.modes):
+            J.mult(m, self.work)
+            G[:, j] = [mi.dot(self.work) for mi in self.modes]
+            self.work.pointwiseMult(diagonal, m)
+            D[j] = max(m.dot(self.work), 1e-300)
+        diagonal.destroy()
+        scale = 1.0 / np.sqrt(D)
+        values, vectors = np.linalg.eigh(0.5 * (G + G.T) * np.outer(scale, scale))
+        singular = np.abs(values) <= SINGULAR_MODE
+        if singular.all():  # the modes as they are: Gauss-Seidel on single bodies' motions
+            vectors, scale = np.eye(k), np.ones(k)
+        null = []
+        for j in np.flatnonzero(singular):
+            n = self.w.duplicate()
+            n.set(0.0)
+            for c, m in zip(scale * vectors[:, j], self.modes, strict=True):
+                n.axpy(c, m)
+            for other in null:  # orthonormal, for the projection of the update
+                n.axpy(-other.dot(n), other)
+            n.scale(1.0 / n.norm())
+            null.append(n)
+        return null
+
+    def along(self, n: PETSc.Vec, amplitude: float) -> float:
+        """The residual along ``n`` at ``w + amplitude n``."""
+        self.trial.waxpy(amplitude, n, self.w)
+        self.evaluate(self.trial, self.F)
+        return n.dot(self.F)
+
+    def root(self, n: PETSc.Vec, h: float, tol: float) -> float:
+        """The amplitude along ``n`` from ``w`` where the residual along it vanishes (0 if no
+        bracket is found)."""
+        a, fa = 0.0, self.along(n, 0.0)
+        if abs(fa) <= tol:
+            return 0.0
+        b = -math.copysign(h, fa)  # the residual rises with the amplitude
+        fb = self.along(n, b)
+        evaluations = 2
+        for _ in range(MODE_DOUBLINGS):
+            if fa * fb <= 0:
+                break
+            a, fa, b = b, fb, 2.0 * b
+            fb = self.along(n, b)
+            evaluations += 1
+        if fa * fb > 0:
+            return 0.0
+        while abs(fb) > tol and evaluations < MODE_EVALUATIONS:
+            c = b - fb * (b - a) / (fb - fa)
+            fc = self.along(n, c)
+            evaluations += 1
+            if fc * fb < 0:
+                a, fa = b, fb
+            else:
+                fa *= 0.5  # Illinois: the end that stays is halved
+            b, fb = c, fc
+            if abs(b - a) <= 1e-15 * max(abs(a), abs(b)):
+                break
+        return b
+
+    def __call__(self, x: PETSc.Vec, y: PETSc.Vec) -> bool:
+        """The pre-check (``W = X - Y``): changes ``y`` where ``J`` is singular along a mode."""
+        null = self.singular(self.matrix)
+        if not null:
+            return False
+        self.searches += 1
+        for n in null:
+            y.axpy(-n.dot(y), n)
+        self.w.waxpy(-1.0, y, x)
+        h = y.norm(PETSc.NormType.NORM_INFINITY)
+        if h <= MODE_UPDATE_LIMIT * self.size:
+            h = max(h, 1e-12 * self.size)
+            tol = 0.1 * self.test.atol
+            for _ in range(MODE_SWEEPS):
+                moved = False
+                for n in null:
+                    amplitude = self.root(n, h, tol)
+                    if amplitude != 0.0:
+                        self.w.axpy(amplitude, n)
+                        moved = True
+                if not moved:
+                    break
+        y.waxpy(-1.0, self.w, x)
+        for n in null:
+            n.destroy()
+        return True
+
+    def destroy(self) -> None:
+        for vec in [*self.modes, self.F, self.w, self.trial, self.work]:
+            vec.destroy()
+
+
 class DisplacementSolver:
     """PETSc SNES on the displacement residual of a problem (damage frozen).
 
@@ -285,6 +451,12 @@ class DisplacementSolver:
         _set_from_options(self.snes, prefix, defaults)
         self.test = self.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
+        modes, size = SlidingModeSearch.displacement_modes(problem)
+        self.sliding = None
+        if modes:
+            self.sliding = SlidingModeSearch(lambda x, F: self._residual(None, x, F), self.A,
+                                             modes, size, self.test)
+            self.snes.setLineSearchPreCheck(self.sliding)
         self.fallback = None
         if problem.contact is not None or problem.pairing is not None:
             # Semismooth Newton without a line search is fast on contact, but it can
@@ -407,6 +579,8 @@ class DisplacementSolver:
         self.snes.destroy()
         if self.fallback is not None:
             self.fallback.destroy()
+        if self.sliding is not None:
+            self.sliding.destroy()
         self.A.destroy()
         if self.A_bulk is not self.A:
             self.A_bulk.destroy()
@@ -464,6 +638,17 @@ class MonolithicSolver:
         _set_from_options(self.snes, prefix, defaults)
         self.test = d.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
+        self.sliding = None
+        if d.sliding is not None:  # the same rigid motions, with eps_bar unchanged
+            modes = []
+            for mode_u in d.sliding.modes:
+                mode = self.x.duplicate()
+                mode.set(0.0)
+                mode.array[: self.n_u] = mode_u.array_r
+                modes.append(mode)
+            self.sliding = SlidingModeSearch(lambda x, F: self._residual(None, x, F), self.J,
+                                             modes, d.sliding.size, self.test)
+            self.snes.setLineSearchPreCheck(self.sliding)
 
     def _assemble_coupling(self) -> None:
         j_ue, j_eu, _ = self.problem.coupling_forms
@@ -560,6 +745,8 @@ class MonolithicSolver:
         for obj in (self.snes, self.nest, self.J, self.A_ue, self.A_eu, self.A_ee, self.b_e,
                     self._x_u, self.x, self.F):
             obj.destroy()
+        if self.sliding is not None:
+            self.sliding.destroy()
         self.displacement.destroy()
 
 
@@ -686,6 +873,15 @@ class DissipationControl:
                 dx.set(0.0)
                 dx.axpy(-1.0, self.a)
                 dx.axpy(-dlam, self.b)
+                sliding = getattr(solver, "sliding", None)
+                if sliding is not None:
+                    # The translations of the bodies do not change the strains, so they do
+                    # not enter dlam; where J is singular along one, its amplitude is found
+                    # at the new load factor (SlidingModeSearch takes W = X - Y).
+                    p.set_load(lam + dlam)
+                    dx.scale(-1.0)
+                    sliding(x, dx)
+                    dx.scale(-1.0)
                 before = merit(fnorm, gap)
                 t, best = 1.0, (np.inf, 1.0)
                 for trial in range(BACKTRACKS + 1):
@@ -991,6 +1187,26 @@ def _hold_sweeps(problem: DamageProblem):
                           f"{gap:.1e} from their law after {HOLD_SWEEPS} solves")
 
 
+def _limit_point_hint(history: list[StepRecord]) -> str:
+    """A hint for a load-controlled run that stops where its response softens without bound
+    (a limit point: beyond the peak of a prescribed load there is no equilibrium)."""
+    if len(history) < 3:
+        return ""
+    first, before, last = history[0], history[-2], history[-1]
+    dlam = last.load_factor - before.load_factor
+    if first.load_factor <= 0 or dlam <= 0:
+        return ""
+    initial = abs(first.displacement / first.load_factor)
+    now = abs((last.displacement - before.displacement) / dlam)
+    if initial == 0 or now < LIMIT_SOFTENING * initial:
+        return ""
+    return (f"; the displacement per load factor had grown to {now / initial:.0f} times its "
+            f"initial value: the load is at its limit point near load factor "
+            f"{last.load_factor:.5g}, past which a prescribed load has no equilibrium "
+            "(solver.scheme = \"newton\" follows the path past it under dissipation control; "
+            "docs/solver.md)")
+
+
 def _snap_back_hint(history: list[StepRecord]) -> str:
     """A hint for a failure past the peak load, where a snap-back is the likely cause."""
     forces = [abs(r.force) for r in history]
@@ -1001,6 +1217,12 @@ def _snap_back_hint(history: list[StepRecord]) -> str:
     return (f"; the force had fallen to {100 * forces[-1] / max(forces):.0f} % of its peak, "
             "so this is likely a snap-back, which displacement control cannot follow "
             "(indirect control, a [control] section, can; docs/solver.md)")
+
+
+def _stop_hint(history: list[StepRecord]) -> str:
+    """What a load-controlled run's stop looks like: a snap-back past the peak, or a limit
+    point at it ("" when neither)."""
+    return _snap_back_hint(history) or _limit_point_hint(history)
 
 
 def _count_cuts(err: Exception, total_cuts: int) -> None:
@@ -1219,7 +1441,7 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
                     result.converged = False
                     result.reason = (f"{'dissipation-controlled' if controlled else 'load'} "
                                      f"step from load factor {lam:.6g} failed {how}: {failure}"
-                                     f"{'' if controlled else _snap_back_hint(result.history)}")
+                                     f"{'' if controlled else _stop_hint(result.history)}")
                     break
                 total_cuts += 1  # the cuts made, not the failure that ends the run
                 if controlled:

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mpi4py import MPI
@@ -96,6 +98,18 @@ class StopSignals:
             raise Interrupted(signum, step)
 
 
+@contextlib.contextmanager
+def quiet_jit():
+    """FFCx's JIT build logs every compiler call at INFO: silenced while this is active,
+    and the logging level of the process restored after it (a notebook keeps its own)."""
+    previous = logging.root.manager.disable
+    logging.disable(max(previous, logging.INFO))
+    try:
+        yield
+    finally:
+        logging.disable(previous)
+
+
 def check_scene(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
     """Build a scene's mesh and problem and check it as a run would, without running it.
 
@@ -105,16 +119,17 @@ def check_scene(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
         SceneError: The first problem a run would find (names, points, overlaps, a body
             that nothing holds).
     """
-    logging.disable(logging.INFO)  # as run_scene: the JIT build logs every compiler call
-    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
-    try:
-        check_problem(problem)
-    finally:
-        problem.destroy()
+    with quiet_jit():
+        problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
+        try:
+            check_problem(problem)
+        finally:
+            problem.destroy()
 
 
 def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
-              quiet: bool = False, stop: StopSignals | None = None) -> dict:
+              quiet: bool = False, stop: StopSignals | None = None,
+              on_step: Callable[[StepRecord], None] | None = None) -> dict:
     """Mesh, solve and write a scene.
 
     Args:
@@ -124,6 +139,7 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         comm: Communicator the mesh is distributed over.
         quiet: No progress lines.
         stop: Signals that end the run after the current step (None: not checked).
+        on_step: Called with each converged step's record once it is written.
 
     Returns:
         The summary (also written as ``summary.json``).
@@ -134,7 +150,12 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
             removed for a run that stops before it solves).
         Interrupted: ``stop`` got a signal; the summary says so and is on disk.
     """
-    logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
+    with quiet_jit():
+        return _run_scene(scene, out_dir, comm, quiet, stop, on_step)
+
+
+def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
+               stop: StopSignals | None, callback: Callable[[StepRecord], None] | None) -> dict:
     start = time.perf_counter()
 
     def log(line: str) -> None:
@@ -163,6 +184,8 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         def on_step(record: StepRecord) -> None:
             records.append(record)
             writer.write_step(record)
+            if callback is not None:
+                callback(record)
             if stop is not None:  # after the write: step N is complete on disk
                 stop.check(comm, record.step)
 

@@ -85,6 +85,24 @@ def test_meshio_reads_every_field_at_every_step(shared_tmp):
         assert len(points) == summary["num_dofs"] // 2
 
 
+def test_a_run_leaves_the_logging_of_the_process_as_it_was(shared_tmp):
+    """run_scene silences the JIT build's INFO lines for its own duration only: a notebook
+    or a caller with its own logging keeps it."""
+    import logging
+
+    previous = logging.root.manager.disable
+    try:
+        logging.disable(logging.NOTSET)
+        run_scene(load_scene("block_tension", [*SMALL, "loading.steps=1"]), shared_tmp / "l",
+                  quiet=True)
+        assert logging.root.manager.disable == logging.NOTSET
+        users = logging.getLogger("a_notebook")
+        users.setLevel(logging.INFO)
+        assert users.isEnabledFor(logging.INFO)
+    finally:
+        logging.disable(previous)
+
+
 def test_mesh_is_written_once(shared_tmp):
     """The mesh is two HDF5 datasets that every step's grid names; each step holds only its
     own fields."""
@@ -478,3 +496,28 @@ def test_full_disk_is_one_line_and_keeps_the_steps(tmp_path, capsys):
         assert 5 < len(steps) <= len(rows) + 1 < 51  # it stopped part way
     finally:
         subprocess.run(["umount", str(disk)], check=False)
+
+
+def test_the_python_api_returns_what_the_run_wrote(shared_tmp):
+    """api.scene changes a scene by key (also a Scene); api.run calls back at every step
+    and returns the history, contact nodes and fields as the files hold them."""
+    from contactdamage import api
+
+    base = api.scene("block_tension", *SMALL)
+    scene = api.scene(base, "loading.steps=3")
+    assert (base.loading.steps, scene.loading.steps) == (5, 3)
+    seen = []
+    results = api.run(scene, shared_tmp / "api", on_step=lambda r: seen.append(r.load_factor))
+    assert results.converged
+    np.testing.assert_allclose(seen, [1 / 3, 2 / 3, 1.0])
+    history = np.genfromtxt(shared_tmp / "api" / "history.csv", delimiter=",", names=True)
+    np.testing.assert_array_equal(results.history["force"], history["force"])
+    np.testing.assert_array_equal(results.history["load_factor"], seen)
+    assert results.summary == json.loads((shared_tmp / "api" / "summary.json").read_text())
+    assert results.contact_nodes == {}  # no contact in this scene
+    fields = results.fields()
+    assert fields["step"] == 3
+    assert len(fields["D"]) == len(fields["cells"])
+    assert fields["displacement"].shape == (len(fields["points"]), 3)
+    # cell averages of the damage at the points: positive, never above its largest value
+    assert 0 < float(fields["D"].max()) <= results.summary["D_max"] + 1e-12

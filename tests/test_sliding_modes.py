@@ -128,3 +128,22 @@ def test_newton_follows_the_eccentric_blocks_past_their_limit_load(shared_tmp):
     assert peak < len(history) - 1
     assert history["load_factor"][-1] < history["load_factor"][peak] - 5e-3
     assert json.loads((out / "summary.json").read_text())["steps"] == len(history)
+
+
+@pytest.mark.serial
+def test_parallel_sliding_search_gives_the_serial_answer(tmp_path):
+    """The all-slipping step on 2 ranks: the same displacements and contact forces.
+
+    Tolerance 1e-8 relative: Newton stops at 1e-10 |f_int| and the roots along the sliding
+    modes at 0.1 of that; the partition changes only the rounding of the sums."""
+    from test_fe_damage import _run_serial_and_parallel
+
+    args = ["eccentric_blocks", *[a for o in ECCENTRIC_002 + [
+        "materials.lower.elastic=true", "materials.upper.elastic=true", "loading.steps=2",
+        "output.fields=false"] for a in ("--set", o)]]
+    s, p = _run_serial_and_parallel(tmp_path, args)
+    for key in ("displacement", "force", "contact_force", "interface_force"):
+        np.testing.assert_allclose(p[key], s[key], rtol=1e-8)
+    # the net tangential forces are zero to the tolerance (1e-6 of the normal force)
+    for key in ("tangential_force", "interface_tangential_force"):
+        assert np.all(np.abs(p[key]) <= 1e-6 * np.abs(p["contact_force"]))

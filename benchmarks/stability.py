@@ -150,7 +150,9 @@ def markdown(rows: list[dict]) -> str:
                   "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in (r for r in rows if r["study"] == study):
             err = [f"{100 * r[k]:+.3f} %" if r[k] != "" else "" for k in ("error_a", "error_p0")]
-            reason = r["reason"][:160] + ("…" if len(r["reason"]) > 160 else "")
+            reason = r["reason"]
+            if len(reason) > 300:  # its start (what failed) and its end (the hint)
+                reason = f"{reason[:100]} … {reason[-200:]}"
             lines.append(f"| {r['scene']} | {r['method']} | {'yes' if r['converged'] else 'no'} "
                          f"| {r['load_factor']:.3f} | {r['steps']} | {r['cuts']} | "
                          f"{r['newton_iterations']} | {r['staggered_iterations']} | "

@@ -29,8 +29,22 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(EXIT_BAD_INPUT)
 
 
+def _version() -> str:
+    """This package's version and the DOLFINx it runs on (without importing DOLFINx)."""
+    from importlib import metadata
+
+    from contactdamage import __version__
+
+    try:
+        dolfinx = metadata.version("fenics-dolfinx")
+    except metadata.PackageNotFoundError:
+        dolfinx = "not found"
+    return f"contactdamage {__version__} (DOLFINx {dolfinx})"
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="contactdamage", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", help="run a scene and write its results")
     run.add_argument("scene", help="a .toml scene file or a built-in scene name")
@@ -40,14 +54,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     check = sub.add_parser("check", help="validate a scene (and its names against its mesh) "
                                          "without running it")
-    check.add_argument("scene")
+    check.add_argument("scene", help="a .toml scene file or a built-in scene name")
     check.add_argument("--set", dest="overrides", action="append", default=[],
-                       metavar="KEY=VALUE")
+                       metavar="KEY=VALUE", help="override a scene entry, as for run")
     mesh = sub.add_parser("mesh", help="write a scene's mesh as a .msh file (gmsh)")
-    mesh.add_argument("scene")
+    mesh.add_argument("scene", help="a .toml scene file or a built-in scene name")
     mesh.add_argument("--out", type=Path, help="the .msh file (default meshes/<name>.msh)")
     mesh.add_argument("--set", dest="overrides", action="append", default=[],
-                      metavar="KEY=VALUE")
+                      metavar="KEY=VALUE", help="override a scene entry, as for run")
     sub.add_parser("scenes", help="list the built-in scenes")
     return parser
 

@@ -370,3 +370,23 @@ def test_a_folder_does_not_shadow_a_builtin_scene(tmp_path, monkeypatch, capsys)
         assert load_scene("hertz").name == "t"
     assert cli.main(["check", "./hertz"]) == 0  # a path is a path: no warning
     assert stderr_once(capsys) == ""
+
+
+def test_version_and_help_on_every_subcommand(capsys):
+    """--version names this package and its DOLFINx; every subcommand's help says what its
+    arguments are."""
+    import dolfinx
+
+    from contactdamage import __version__, cli
+
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == \
+        f"contactdamage {__version__} (DOLFINx {dolfinx.__version__})"
+    for command in ("run", "check", "mesh"):
+        with pytest.raises(SystemExit):
+            cli.main([command, "--help"])
+        text = capsys.readouterr().out
+        assert "a .toml scene file or a built-in scene name" in text
+        assert "override a scene entry" in text

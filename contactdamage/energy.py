@@ -220,13 +220,15 @@ class EnergyBalance:
 
         Its closed-form remainder ``eta = 1/4 int dD de:C:de`` must be at most ``tolerance``
         of the damage it dissipates, or keep the run's summed remainder within
-        ``tolerance`` of the bulk's energy after it. (The first damaging step from zero
-        strain has ``eta`` equal to its dissipation, whatever its size: the second test
-        is what it passes, once small enough.)
+        ``tolerance`` of ``Phi_d + tolerance * Psi`` after it. The damage dissipation is
+        the measure because the external work never falls below it, while past a peak the
+        stored energy is released (docs/solver.md); the small share of ``Psi`` lets the
+        first damaging step pass (from zero strain ``eta`` equals its dissipation, whatever
+        its size).
         """
         eta = self._scalar(self._remainder)
         dissipated = self._scalar(self._dissipation)
-        energy = self._scalar(self._stored) + self.damage + dissipated
+        energy = self.damage + dissipated + tolerance * self._scalar(self._stored)
         if eta <= tolerance * dissipated or self.remainder + eta <= tolerance * energy:
             return ""
         return (f"the step's energy remainder, {eta:.3g} J, is above solver.energy_tolerance "

@@ -265,10 +265,10 @@ def test_energy_tolerance_cuts_the_steps_it_needs(shared_tmp):
         steps.append(len(rows))
         assert summary["energy_error"] == pytest.approx(errors[-1])
     assert errors[0] > 3e-3 and steps[1] > steps[0]
-    # Each step keeps the summed remainder R within the tolerance of the bulk's energy
-    # E = Psi + Phi_d, or its own remainder within the tolerance of its dissipation; with
-    # W = E - R (no contact) the first gives R / W <= tol / (1 - tol), the second adds at
-    # most tol of the dissipation since. Measured: 2.997e-3.
+    # Each step keeps the summed remainder R within tol (Phi_d + tol Psi) <= tol (Psi +
+    # Phi_d), or its own remainder within tol of its dissipation; with W = Psi + Phi_d - R
+    # (no contact) the first gives R / W <= tol / (1 - tol), the second adds at most tol of
+    # the dissipation since.
     assert errors[1] <= 3e-3 / (1 - 3e-3)
 
 
@@ -277,10 +277,11 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
     """The built-in block on a frictional base, as a user runs it: Newton with
     dissipation-controlled steps follows the softening through its snap-backs (the
     shortening goes back) to the end of the travel, where the force is a few per cent of
-    its peak (measured 1.4 %). Points held at a kink of the damage law stay within
-    solver.kink_tolerance of their law. The energy balance tells a path from a jump (a jump
-    breaks it by 0.2 to 4.5); measured 1.1e-2 at worst over the 229 steps, which the
-    scene's solver.energy_tolerance = 0.01 sizes (1.9e-2 over 143 steps without it).
+    its peak (measured 2.4 %). Points held at a kink of the damage law stay within
+    solver.kink_tolerance of their law. The energy balance holds to 1 % of the external
+    work at every step (a jump breaks it by 0.2 to 4.5): measured 7.0e-3 at worst over the
+    379 steps that the scene's solver.energy_tolerance = 0.01 sizes (1.9e-2 over 143 steps
+    without it); the bound is tol / (1 - tol) of the bulk's part (docs/solver.md).
 
     Serial only: on 2 ranks the first dissipation-controlled step already lands elsewhere
     within its tolerances (load factor 0.31167 against 0.31176, D_max 0.355 against
@@ -297,15 +298,15 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
     assert force[-1] < 0.05 * force.max()
     assert np.max(np.diff(rows["displacement"])) > 0  # u_y < 0 went back: snap-backs
     assert np.all(rows["held_gap"] <= scene.solver.kink_tolerance)
-    assert balance_error(rows) < 5e-2
+    assert balance_error(rows) < 1e-2
 
 
 @pytest.mark.slow
 def test_punch_reaches_its_full_indentation(shared_tmp):
     """The built-in punch (gradient model, monolithic Newton), as a user runs it, passes its
-    peak, crushes under the punch and reaches the full 1 mm (measured: 87 steps, 27 s, the
-    force at the end 1.3 % of its 0.95 MN peak, the energy balance within 1.0e-2 at every
-    step, 4.1e-3 at the end; docs/stability.md, 7 and 11)."""
+    peak, crushes under the punch and reaches the full 1 mm (measured: 124 steps, 41 s, the
+    force at the end 1.3 % of its 0.95 MN peak, the energy balance within 2.7e-3 at every
+    step; docs/stability.md, 7 and 11)."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "punch_full", quiet=True)
     assert summary["converged"], summary["reason"]
@@ -314,7 +315,7 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     force = np.abs(rows["force"])
     assert rows["displacement"][-1] == pytest.approx(1e-3)
     assert np.argmax(force) < len(force) // 2 and force[-1] < 0.05 * force.max()
-    assert rows["energy_error"].max() < 1.1e-2
+    assert rows["energy_error"].max() < 1e-2
     assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
 
 
@@ -323,20 +324,24 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     ["contact.1.radius=0.08", "contact.1.centre=[0.1, 0.18]"],  # R = 80 mm
     ["geometry.mesh_size=0.0125"],
     ["contact.0.friction=0.3"],
+    ["contact.1.motion=[0.0, -1.5e-3]"],  # 1.5 mm deep
 ])
 def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
-    """The punch with another radius (80 mm), mesh (12.5 mm) or base friction (0.3) passes
-    its peak and reaches the full 1 mm too (measured: 101 steps, 38 s; 52 steps, 16 s; 87
-    steps, 36 s). Not yet met: a 1.5 mm indentation (stops at 0.60 of it) and the local
-    model (0.08 mm): docs/stability.md."""
+    """The punch with another radius (80 mm), mesh (12.5 mm), base friction (0.3) or depth
+    (1.5 mm) passes its peak and reaches its full indentation too, the energy balance
+    within 1 % at every step (measured: 141 steps, 50 s, 2.7e-3 for the radius; 93, 19 s,
+    2.8e-3 for the mesh; 128, 44 s,
+    4.2e-3 for the friction; 193, 116 s, 2.7e-3 for the depth). Not yet met: the local
+    model (stops at 0.08 mm): docs/stability.md."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false", *variant])
     folder = shared_tmp / ("punch_" + "_".join(v.split("=")[0] for v in variant))
     summary = run_scene(scene, folder, quiet=True)
     assert summary["converged"], summary["reason"]
     rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
     force = np.abs(rows["force"])
-    assert rows["displacement"][-1] == pytest.approx(1e-3)
+    assert rows["displacement"][-1] == pytest.approx(abs(scene.contacts[1].motion[1]))
     assert np.argmax(force) < len(force) // 2 and force[-1] < 0.1 * force.max()
+    assert rows["energy_error"].max() < 1e-2
 
 
 def _elastic_punch(extra: list[str]):

@@ -11,6 +11,8 @@ See docs/api.md.
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from mpi4py import MPI
 
 from contactdamage import api
@@ -47,7 +49,8 @@ if MPI.COMM_WORLD.rank == 0:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(1e3 * abs(h["displacement"]), h["force"] / 1e3, ".-")
+    # from the unloaded start (step 0, not a row of the history)
+    ax.plot(1e3 * np.r_[0.0, abs(h["displacement"])], np.r_[0.0, h["force"]] / 1e3, ".-")
     ax.set(xlabel="indentation (mm)", ylabel="punch force (kN/m)",
            title=f"punch, R = {1e3 * scene.contacts[1].radius:g} mm")
     fig.tight_layout()

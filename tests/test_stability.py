@@ -331,8 +331,8 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     (1.5 mm) passes its peak and reaches its full indentation too, the energy balance
     within 1 % at every step (measured: 141 steps, 50 s, 2.7e-3 for the radius; 93, 19 s,
     2.8e-3 for the mesh; 128, 44 s,
-    4.2e-3 for the friction; 193, 116 s, 2.7e-3 for the depth). Not yet met: the local
-    model (stops at 0.08 mm): docs/stability.md."""
+    4.2e-3 for the friction; 193, 116 s, 2.7e-3 for the depth). The local model: next
+    test."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false", *variant])
     folder = shared_tmp / ("punch_" + "_".join(v.split("=")[0] for v in variant))
     summary = run_scene(scene, folder, quiet=True)
@@ -341,6 +341,26 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     force = np.abs(rows["force"])
     assert rows["displacement"][-1] == pytest.approx(abs(scene.contacts[1].motion[1]))
     assert np.argmax(force) < len(force) // 2 and force[-1] < 0.1 * force.max()
+    assert rows["energy_error"].max() < 1e-2
+
+
+@pytest.mark.slow
+def test_local_punch_reaches_its_full_indentation_with_the_staggered_loop(shared_tmp):
+    """The punch with the local model: Newton stops at 0.08 mm (held points that never
+    settle), the staggered loop with Anderson mixing goes the whole 1 mm along a path (the
+    energy balance within 1.3e-3 at every step, measured; 317 steps, 56 s). Its force
+    passes its peak (1.10 MN at 0.23 mm) and ends at 0.90 of it: the local model's damage
+    stays in a thin band under the punch, where the gradient model crushes a wedge and
+    keeps 1.3 % (test_punch_reaches_its_full_indentation)."""
+    scene = load_scene("punch", ['model.regularisation="local"', 'solver.scheme="staggered"',
+                                 "output.fields=false", "output.plots=false"])
+    summary = run_scene(scene, shared_tmp / "punch_local", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "punch_local" / "history.csv", delimiter=",",
+                         names=True)
+    force = np.abs(rows["force"])
+    assert rows["displacement"][-1] == pytest.approx(1e-3)
+    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.95 * force.max()
     assert rows["energy_error"].max() < 1e-2
 
 

@@ -307,16 +307,23 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     peak, crushes under the punch and reaches the full 1 mm (measured: 124 steps, 41 s, the
     force at the end 1.3 % of its 0.95 MN peak, the energy balance within 2.7e-3 at every
     step; docs/stability.md, 7 and 11)."""
-    scene = load_scene("punch", ["output.fields=false", "output.plots=false"])
-    summary = run_scene(scene, shared_tmp / "punch_full", quiet=True)
-    assert summary["converged"], summary["reason"]
-    rows = np.genfromtxt(shared_tmp / "punch_full" / "history.csv", delimiter=",",
-                         names=True)
-    force = np.abs(rows["force"])
-    assert rows["displacement"][-1] == pytest.approx(1e-3)
-    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.05 * force.max()
-    assert rows["energy_error"].max() < 1e-2
+    rows = _punch_path(shared_tmp / "punch_full", [], end_share=0.05)
     assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
+
+
+def _punch_path(folder, overrides: list[str], end_share: float):
+    """Run the punch with ``overrides``; check that it reaches its full travel, passes its
+    peak in the first half of its steps, ends below ``end_share`` of the peak force, and
+    keeps the energy balance within 1 % of the external work at every step."""
+    scene = load_scene("punch", ["output.fields=false", "output.plots=false", *overrides])
+    summary = run_scene(scene, folder, quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
+    force = np.abs(rows["force"])
+    assert rows["displacement"][-1] == pytest.approx(abs(scene.contacts[1].motion[1]))
+    assert np.argmax(force) < len(force) // 2 and force[-1] < end_share * force.max()
+    assert rows["energy_error"].max() < 1e-2
+    return rows
 
 
 @pytest.mark.slow
@@ -333,15 +340,8 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     2.8e-3 for the mesh; 128, 44 s,
     4.2e-3 for the friction; 193, 116 s, 2.7e-3 for the depth). The local model: next
     test."""
-    scene = load_scene("punch", ["output.fields=false", "output.plots=false", *variant])
     folder = shared_tmp / ("punch_" + "_".join(v.split("=")[0] for v in variant))
-    summary = run_scene(scene, folder, quiet=True)
-    assert summary["converged"], summary["reason"]
-    rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
-    force = np.abs(rows["force"])
-    assert rows["displacement"][-1] == pytest.approx(abs(scene.contacts[1].motion[1]))
-    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.1 * force.max()
-    assert rows["energy_error"].max() < 1e-2
+    _punch_path(folder, variant, end_share=0.1)
 
 
 @pytest.mark.slow
@@ -352,16 +352,8 @@ def test_local_punch_reaches_its_full_indentation_with_the_staggered_loop(shared
     passes its peak (1.10 MN at 0.23 mm) and ends at 0.90 of it: the local model's damage
     stays in a thin band under the punch, where the gradient model crushes a wedge and
     keeps 1.3 % (test_punch_reaches_its_full_indentation)."""
-    scene = load_scene("punch", ['model.regularisation="local"', 'solver.scheme="staggered"',
-                                 "output.fields=false", "output.plots=false"])
-    summary = run_scene(scene, shared_tmp / "punch_local", quiet=True)
-    assert summary["converged"], summary["reason"]
-    rows = np.genfromtxt(shared_tmp / "punch_local" / "history.csv", delimiter=",",
-                         names=True)
-    force = np.abs(rows["force"])
-    assert rows["displacement"][-1] == pytest.approx(1e-3)
-    assert np.argmax(force) < len(force) // 2 and force[-1] < 0.95 * force.max()
-    assert rows["energy_error"].max() < 1e-2
+    _punch_path(shared_tmp / "punch_local",
+                ['model.regularisation="local"', 'solver.scheme="staggered"'], end_share=0.95)
 
 
 def _elastic_punch(extra: list[str]):

@@ -228,12 +228,12 @@ class EnergyBalance:
         """
         eta = self._scalar(self._remainder)
         dissipated = self._scalar(self._dissipation)
-        energy = self.damage + dissipated + tolerance * self._scalar(self._stored)
-        if eta <= tolerance * dissipated or self.remainder + eta <= tolerance * energy:
+        measure = self.damage + dissipated + tolerance * self._scalar(self._stored)
+        if eta <= tolerance * dissipated or self.remainder + eta <= tolerance * measure:
             return ""
         return (f"the step's energy remainder, {eta:.3g} J, is above solver.energy_tolerance "
                 f"= {tolerance:g} of the {dissipated:.3g} J it dissipates and would bring the "
-                f"run's to {(self.remainder + eta) / energy:.2g} of its energy")
+                f"run's to {(self.remainder + eta) / measure:.2g} of its damage dissipation")
 
     def record(self) -> Energies:
         """Add the step just committed. Collective."""

@@ -260,11 +260,7 @@ def sliding_modes(problem) -> tuple[list[np.ndarray], float]:
         layout of ``problem.u.x.array`` (empty when no contact has friction), and the size
         of the scene (its half diagonal, m).
     """
-    with_friction = [c.spec.friction for c in
-                     ([] if problem.contact is None else problem.contact.pairs)]
-    if problem.pairing is not None:
-        with_friction += [spec.friction for _, spec in problem.pairing.entries]
-    if not any(mu > 0 for mu in with_friction):
+    if not any(c is not None and c.friction.active for c in (problem.contact, problem.pairing)):
         return [], 0.0
     held = _Motions(problem, friction_holds=False)
     basis = canonical_basis(free_motions(held.gram))

@@ -301,7 +301,6 @@ class SlidingModeSearch:
         self.size = size
         self.test = test
         self.F, self.w, self.trial, self.work = (modes[0].duplicate() for _ in range(4))
-        self.searches = 0  # Newton updates that had a singular mode
 
     @staticmethod
     def displacement_modes(problem: DamageProblem) -> tuple[list[PETSc.Vec], float]:
@@ -390,7 +389,6 @@ class SlidingModeSearch:
         null = self.singular(self.matrix)
         if not null:
             return False
-        self.searches += 1
         for n in null:
             y.axpy(-n.dot(y), n)
         self.w.waxpy(-1.0, y, x)
@@ -873,14 +871,13 @@ class DissipationControl:
                 dx.set(0.0)
                 dx.axpy(-1.0, self.a)
                 dx.axpy(-dlam, self.b)
-                sliding = getattr(solver, "sliding", None)
-                if sliding is not None:
+                if solver.sliding is not None:
                     # The translations of the bodies do not change the strains, so they do
                     # not enter dlam; where J is singular along one, its amplitude is found
                     # at the new load factor (SlidingModeSearch takes W = X - Y).
                     p.set_load(lam + dlam)
                     dx.scale(-1.0)
-                    sliding(x, dx)
+                    solver.sliding(x, dx)
                     dx.scale(-1.0)
                 before = merit(fnorm, gap)
                 t, best = 1.0, (np.inf, 1.0)

@@ -85,6 +85,7 @@ bench: setup
 	$(PY) benchmarks/run.py
 	$(PY) benchmarks/output_cost.py
 	$(PY) benchmarks/blas.py
+	$(PY) benchmarks/newton_cost.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

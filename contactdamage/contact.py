@@ -231,10 +231,11 @@ class FacetTerms:
         stresses) differ, so the facet values at a shared node do.
 
         Returns:
-            ``x`` (N, gdim) node coordinates, ``pressure``, ``trial_pressure`` and ``gap``
-            (N,), for the N owned slave nodes. ``trial_pressure`` is ``-P`` (Nitsche) or
-            ``-k g`` (penalty) before the positive part is taken: positive in contact,
-            negative outside it, so its zero crossing is the edge of the contact zone.
+            ``x`` (N, gdim) node coordinates, ``contact`` (the ``[[contact]]`` index),
+            ``pressure``, ``trial_pressure`` and ``gap`` (N,), for the N owned slave
+            nodes. ``trial_pressure`` is ``-P`` (Nitsche) or ``-k g`` (penalty) before the
+            positive part is taken: positive in contact, negative outside it, so its zero
+            crossing is the edge of the contact zone.
         """
         if self._nodal is None:
             self._nodal = _SlaveNodes(self)
@@ -376,9 +377,14 @@ class RigidContact(FacetTerms):
         return [np.array([self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM)
                           for f in forms]) for forms in self._force_forms]
 
+    def pair_forces(self) -> dict[int, float]:
+        """The magnitude of each pair's normal resultant (N), by its ``[[contact]]`` index."""
+        return {pair.index: float(np.linalg.norm(f))
+                for pair, f in zip(self.pairs, self.force_vectors(), strict=True)}
+
     def force(self) -> float:
         """Normal contact force: the sum over pairs of the resultant's magnitude (N)."""
-        return float(sum(np.linalg.norm(f) for f in self.force_vectors()))
+        return sum(self.pair_forces().values())
 
 
 
@@ -417,6 +423,10 @@ class _SlaveNodes:
         self.slave = np.flatnonzero(self.mass > 0)
         coords = S.tabulate_dof_coordinates()[:, : self.gdim]
         self.x = coords[self.slave]
+        # The [[contact]] index of each slave node (the mean of the entries meeting at a
+        # node two slave groups share, rounded); index + 1, so that no form is zero.
+        numbered = self._assemble(fem.form(sum((p.index + 1.0) * w * ds(p.tag) for p in pairs)))
+        self.pair_index = np.rint(numbered[self.slave] / self.mass[self.slave]) - 1.0
 
         # The dofs along each owned slave facet (end, [midpoint,] end), for the width.
         cell_type = basix.cell.string_to_type(msh.topology.cell_name())
@@ -447,7 +457,7 @@ class _SlaveNodes:
         return values
 
     def values(self) -> dict[str, np.ndarray]:
-        out = {"x": self.x}
+        out = {"x": self.x, "contact": self.pair_index}
         for name, form in self.forms.items():
             target = getattr(self, name)
             target.x.array[:] = 0.0

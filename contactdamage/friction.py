@@ -292,15 +292,20 @@ class Friction:
 
     # --- sensors --------------------------------------------------------------------------
 
-    def force(self) -> float:
-        """Tangential contact force: the sum over pairs of the resultant's magnitude (N)."""
-        total = 0.0
+    def pair_forces(self) -> dict[int, float]:
+        """The magnitude of each frictional pair's tangential resultant (N), by its
+        ``[[contact]]`` index."""
+        forces = {}
         with self._as_stepped():
-            for forms in self._force_forms:
+            for pair, forms in zip(self.pairs, self._force_forms, strict=True):
                 f = np.array([self.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
                               for form in forms])
-                total += float(np.linalg.norm(f))
-        return total
+                forces[pair.index] = float(np.linalg.norm(f))
+        return forces
+
+    def force(self) -> float:
+        """Tangential contact force: the sum over pairs of the resultant's magnitude (N)."""
+        return sum(self.pair_forces().values())
 
     def _nodes(self):
         """Lumped nodal projections (same space, mass and facets as the contact sensors)."""
@@ -355,6 +360,7 @@ class Friction:
             compat.scatter_forward(f)
             out[name] = f.x.array[nodes.slave].copy()
         out["x"] = nodes.x
+        out["contact"] = nodes.pair_index
         out["pressure"] = pressure.copy()
         return out
 

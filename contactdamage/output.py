@@ -59,6 +59,30 @@ def point_fields(problem: DamageProblem) -> dict[str, np.ndarray]:
     return fields
 
 
+def curve_labels(scene) -> tuple[str, str]:
+    """What the ``displacement`` and ``force`` columns of ``history.csv`` are, in words (the
+    curve ``output.force`` names)."""
+    lo = scene.loading
+    moving = [i for i, c in enumerate(scene.contacts) if c.motion and any(c.motion)]
+    if lo.kind == "displacement":
+        driving = (f"imposed {lo.component} displacement of {lo.group}",
+                   f"reaction on {lo.group}, {lo.component}")
+    elif lo.kind == "pressure":
+        driving = f"mean displacement of {lo.group}", f"pressure resultant on {lo.group}"
+    elif moving:
+        driving = (f"contact {moving[0]} travel ({scene.contacts[moving[0]].obstacle})",
+                   f"contact {moving[0]} force along its motion")
+    else:
+        driving = "displacement", "force (no load, no moving obstacle)"
+    if scene.output.force == "load":
+        return driving
+    index = int(scene.output.force.partition(".")[2])
+    c = scene.contacts[index]
+    if index in moving:
+        return f"contact {index} travel ({c.obstacle})", f"contact {index} force along its motion"
+    return driving[0], f"contact {index} normal force ({c.slave})"
+
+
 class ResultsWriteError(OSError):
     """The results could not be written (a full disk, an I/O error); the steps written
     before are intact. Raised on every rank."""
@@ -135,13 +159,32 @@ class ResultsWriter:
         """The ``control`` column of a scene under indirect control (none without)."""
         return ["control"] if self.problem.scene.control is not None else []
 
+    def _pair_columns(self) -> list[tuple[str, int, bool]]:
+        """``(column, [[contact]] index, tangential)`` of the per-pair force columns:
+        ``contact<i>_force`` for every entry, ``contact<i>_tangential_force`` for those
+        with friction."""
+        columns = []
+        for i, spec in enumerate(self.problem.scene.contacts):
+            columns.append((f"contact{i}_force", i, False))
+            if spec.friction > 0:
+                columns.append((f"contact{i}_tangential_force", i, True))
+        return columns
+
     def _contact_columns(self) -> list[str]:
         """Extra history columns of a scene with contact (none without)."""
-        return list(self._contact_sensors())
+        return list(self._contact_sensors()) + [name for name, _, _ in self._pair_columns()]
 
     def _contact_values(self) -> list[float]:
         """The contact sensors of the current state (collective)."""
-        return [sensor() for sensor in self._contact_sensors().values()]
+        normal, tangential = {}, {}
+        for _, c in self._contacts():
+            normal.update(c.pair_forces())
+            if c.friction.active:
+                tangential.update(c.friction.pair_forces())
+        # A friction that starts later (friction_from) is still 0 before it.
+        pairs = [tangential.get(i, 0.0) if along else normal[i]
+                 for _, i, along in self._pair_columns()]
+        return [sensor() for sensor in self._contact_sensors().values()] + pairs
 
     def cell_average(self, values: np.ndarray) -> np.ndarray:
         """Quadrature-weighted cell means of point values, (num_cells_with_ghosts,)."""
@@ -254,6 +297,10 @@ class ResultsWriter:
             **contact,
             "staggered_iterations": sum(r.staggered_iterations for r in result.history),
             "snes_iterations": sum(r.snes_iterations for r in result.history),
+            # The Newton solves' linear solves and the factorisations they made
+            # (contactdamage.linear, solver.refactor_iterations).
+            "linear_solves": result.linear.solves,
+            "factorisations": result.linear.factorisations,
             "regularisation": p.scene.model.regularisation,
             "num_dofs": p.num_dofs(),
             "num_cells": p.mesh.topology.index_map(p.mesh.topology.dim).size_global,
@@ -320,8 +367,14 @@ class ResultsWriter:
             if plot_data is not None:
                 from contactdamage import plots
 
-                plots.force_displacement(result.history, self.out_dir / "force_displacement.png")
-                plots.damage_map(*plot_data, self.out_dir / "damage.png")
+                plots.force_displacement(result.history, self.out_dir / "force_displacement.png",
+                                         curve_labels(self.problem.scene),
+                                         self.problem.scene.name)
+                last = result.history[-1] if result.history else None
+                when = (f"step {last.step}, load factor {last.load_factor:.4g}" if last
+                        else "initial state")
+                plots.damage_map(*plot_data, self.out_dir / "damage.png",
+                                 f"{self.problem.scene.name}: damage D", when)
 
         self._collective(files)
         self.comm.barrier()
@@ -355,7 +408,8 @@ class ResultsWriter:
     def contact_nodes(self) -> dict[str, np.ndarray] | None:
         """The slave nodes of every contact pair, final state, sorted by x (all ranks).
 
-        Columns ``interface`` (0 rigid obstacle, 1 another body), ``x``, ``y`` and
+        Columns ``interface`` (0 rigid obstacle, 1 another body), ``contact`` (the
+        ``[[contact]]`` index), ``x``, ``y`` and
         :attr:`CONTACT_NODE_COLUMNS` (the tangential ones 0 for a frictionless pair, as
         ``status``: 1 stick where the pressure is positive).
         """
@@ -364,7 +418,7 @@ class ResultsWriter:
             nodes = c.friction.nodal() if c.friction.active else c.nodal()
             n = len(nodes["x"])
             columns = {"interface": np.full(n, float(prefix == "interface")),
-                       "x": nodes["x"][:, 0], "y": nodes["x"][:, 1]}
+                       "contact": nodes["contact"], "x": nodes["x"][:, 0], "y": nodes["x"][:, 1]}
             for name in self.CONTACT_NODE_COLUMNS:
                 columns[name] = nodes.get(name, np.zeros(n))
             if not c.friction.active:
@@ -374,7 +428,7 @@ class ResultsWriter:
             return None
         table = {k: np.concatenate(self.comm.allgather(np.concatenate([t[k] for t in tables])))
                  for k in tables[0]}
-        order = np.lexsort((table["x"], table["interface"]))
+        order = np.lexsort((table["x"], table["contact"], table["interface"]))
         return {k: v[order] for k, v in table.items()}
 
     def _gather_damage_map(self):

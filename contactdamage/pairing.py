@@ -28,7 +28,7 @@ functions only: no interface traction) is added without ``P^T``:
     R = R_bulk + (I - P)^T r + r_s,   J = ... + dr_s/du + dr_s/du_m P.
 
 :class:`TwoBodyContact` holds the forms, ``P`` and the two operations the displacement
-solver calls (:meth:`TwoBodyContact.add_residual`, :meth:`TwoBodyContact.add_jacobian`);
+solver calls (:meth:`TwoBodyContact.add_residual`, :meth:`TwoBodyContact.add_coupling`);
 :meth:`TwoBodyContact.transfer` refreshes ``u_m`` after every change of ``u``.
 
 Projections (``projection`` of the entry), 2D, P1. The master must be straight; the
@@ -484,20 +484,24 @@ class TwoBodyContact(contact.FacetTerms):
         C.destroy()
         return J
 
-    def add_jacobian(self, J: PETSc.Mat, A_bulk: PETSc.Mat) -> None:
-        """``J = A_bulk + coupling`` in the pattern of :meth:`create_matrix`."""
+    def add_coupling(self, J: PETSc.Mat) -> None:
+        """``J += coupling``: ``J`` holds the bulk's Jacobian, in the pattern of
+        :meth:`create_matrix`."""
         C = self.coupling()
-        J.zeroEntries()
-        J.axpy(1.0, A_bulk, PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         J.axpy(1.0, C, PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
         C.destroy()
 
     # --- sensors ----------------------------------------------------------------------------
 
+    def pair_forces(self) -> dict[int, float]:
+        """Each pair's normal contact force on its slave side (N), by its ``[[contact]]``
+        index."""
+        return {q.index: float(self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM))
+                for q, f in zip(self.pairs, self._force_forms, strict=True)}
+
     def force(self) -> float:
         """Normal contact force on the slave sides, all pairs (N)."""
-        return float(sum(self.comm.allreduce(fem.assemble_scalar(f), op=MPI.SUM)
-                         for f in self._force_forms))
+        return sum(self.pair_forces().values())
 
     def commit(self) -> None:
         """A step converged: commit the friction history (``u_n`` and ``P u_n``)."""

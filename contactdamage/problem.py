@@ -522,29 +522,45 @@ class DamageProblem:
         return self.comm.allreduce(local, op=MPI.SUM)
 
     def load_point(self) -> tuple[float, float]:
-        """(displacement, force) of the loading: imposed or mean displacement, and reaction."""
+        """(displacement, force) of the curve ``output.force`` names: by default the
+        loading's (imposed or mean displacement, and reaction; with ``kind = "none"`` the
+        first moving obstacle's), or a ``[[contact]]`` entry's."""
+        which = self.scene.output.force
+        if which != "load":
+            return self._contact_point(int(which.partition(".")[2]))
+        return self._loading_point()
+
+    def _loading_point(self) -> tuple[float, float]:
+        """(displacement, force) of ``[loading]`` (``output.force = "load"``)."""
         lo = self.scene.loading
         if lo.kind == "displacement":
             return float(self.imposed.value), self.reaction()
         if lo.kind == "none":
-            return self._obstacle_point()
+            moving = [pair.index for pair in ([] if self.contact is None else self.contact.pairs)
+                      if np.linalg.norm(pair.obstacle.motion) > 0]
+            return self._contact_point(moving[0]) if moving else (0.0, 0.0)
         area = self.comm.allreduce(fem.assemble_scalar(self._area_form), op=MPI.SUM)
         mean = self.comm.allreduce(fem.assemble_scalar(self._mean_disp_form), op=MPI.SUM) / area
         force = self.comm.allreduce(fem.assemble_scalar(self._load_form), op=MPI.SUM)
         return mean, -force
 
-    def _obstacle_point(self) -> tuple[float, float]:
-        """(travel, force) of the first moving rigid obstacle (0, 0 without one): how far it
-        has moved along its motion (m) and the contact force it exerts along that direction
-        (N; positive when it pushes the body along its motion, as a punch does)."""
+    def _contact_point(self, index: int) -> tuple[float, float]:
+        """(displacement, force) of ``[[contact]]`` entry ``index``. A moving rigid obstacle:
+        how far it has moved along its motion (m) and the contact force it exerts along that
+        direction (N; positive when it pushes the body along its motion, as a punch does).
+        Otherwise the loading's displacement (with ``kind = "none"``: the first moving
+        obstacle's travel) and the entry's normal contact force."""
         pairs = [] if self.contact is None else self.contact.pairs
         for pair, force in zip(pairs, self.contact.force_vectors() if pairs else [], strict=True):
             motion = pair.obstacle.motion
             length = float(np.linalg.norm(motion))
-            if length > 0:
+            if pair.index == index and length > 0:
                 travel = pair.obstacle.motion_scale(float(self.load_factor.value)) * length
                 return travel, float(force @ motion) / length
-        return 0.0, 0.0
+        forces = {} if self.contact is None else self.contact.pair_forces()
+        if self.pairing is not None:
+            forces.update(self.pairing.pair_forces())
+        return self._loading_point()[0], forces[index]
 
     def num_dofs(self) -> int:
         """Global number of displacement dofs."""

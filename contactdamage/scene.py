@@ -159,6 +159,7 @@ class Solver:
     snes_atol: float = 1e-12
     snes_max_it: int = 25
     linear_solver: str = "mumps"
+    refactor_iterations: int = 0
     scheme: str = "staggered"
     damage_acceleration: str = "anderson"
     max_step_cuts: int = 6
@@ -238,6 +239,7 @@ class Output:
     plots: bool = True
     profile: tuple[float, ...] = ()
     profile_points: int = 201
+    force: str = "load"
 
 
 @dataclass(frozen=True)
@@ -274,6 +276,7 @@ INT_LIMITS = {
     "solver.snes_max_it": 10_000,
     "solver.growth_iterations": 10_000,
     "solver.max_step_cuts": 50,
+    "solver.refactor_iterations": 1000,  # GMRES on a kept factorisation goes to twice this
     "solver.max_steps": 1_000_000,
     "output.every": 1_000_000,
     "output.profile_points": 100_000,
@@ -617,8 +620,9 @@ def _check_solver(s: Solver) -> None:
     for name in ("max_staggered_iterations", "snes_max_it", "growth_iterations"):
         if getattr(s, name) < 1:
             raise SceneError(f"solver.{name}", f"must be >= 1, got {getattr(s, name)}")
-    if s.max_step_cuts < 0:
-        raise SceneError("solver.max_step_cuts", f"must be >= 0, got {s.max_step_cuts}")
+    for name in ("max_step_cuts", "refactor_iterations"):
+        if getattr(s, name) < 0:
+            raise SceneError(f"solver.{name}", f"must be >= 0, got {getattr(s, name)}")
     _one_of("solver.path", s.path, ("auto", "load"))
     if s.max_steps < 1:
         raise SceneError("solver.max_steps", f"must be >= 1, got {s.max_steps}")
@@ -728,6 +732,21 @@ def _check_output(o: Output) -> None:
         raise SceneError("output.profile_points", f"must be >= 2, got {o.profile_points}")
 
 
+def _check_force_curve(o: Output, contacts: tuple[Contact, ...]) -> None:
+    """``output.force``: ``"load"`` or ``"contact.<i>"`` for an entry of ``[[contact]]``."""
+    if o.force == "load":
+        return
+    head, _, index = o.force.partition(".")
+    if head != "contact" or not index.isdigit():
+        raise SceneError("output.force", f"expected \"load\" or \"contact.<i>\" (the i-th "
+                                         f"[[contact]] entry, from 0), got {_show(o.force)}")
+    if int(index) >= len(contacts):
+        raise SceneError("output.force", f"{_show(o.force)}: the scene has {len(contacts)} "
+                                         f"[[contact]] entr{'y' if len(contacts) == 1 else 'ies'}")
+
+
+ARRAY_SECTIONS = ("supports", "contact")  # arrays of tables
+
 SECTIONS = ("name", "description", "geometry", "model", "materials", "supports", "loading",
             "solver", "output", "contact", "control")
 
@@ -781,6 +800,7 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
                                               "(a facet group of another body)")
     contacts = _build_array(Contact, contact_tables, "contact", _check_contact, dim)
     _check_default_loading(data, loading, contacts)
+    _check_force_curve(output, contacts)
     control = None
     if "control" in data:
         control = _build(Control, data["control"], "control")
@@ -901,7 +921,9 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
     """Return a copy of ``data`` with ``--set KEY=VALUE`` overrides applied.
 
     A key must name an existing section; array entries are addressed by index,
-    e.g. ``supports.0.fix=["x"]``. Unknown keys are caught by the validation that follows.
+    e.g. ``supports.0.fix=["x"]``, and the index one past the last entry appends one
+    (``contact.2.slave="top"`` on a scene with two contacts adds a third). Unknown keys are
+    caught by the validation that follows.
     """
     import copy
 
@@ -913,9 +935,15 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
         node: Any = data
         for i, part in enumerate(parts[:-1]):
             if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise SceneError(".".join(parts), "no such array entry given with --set")
+                if not part.isdigit() or int(part) > len(node):
+                    raise SceneError(".".join(parts), f"no such array entry given with --set "
+                                                      f"(there are {len(node)}; index "
+                                                      f"{len(node)} adds one)")
+                if int(part) == len(node):
+                    node.append({})
                 node = node[int(part)]
+            elif i == 0 and part in ARRAY_SECTIONS:
+                node = node.setdefault(part, [])
             else:
                 node = node.setdefault(part, {})
             if not isinstance(node, (dict, list)):

@@ -25,7 +25,7 @@ from petsc4py import PETSc
 
 import dolfinx.fem.petsc as fem_petsc
 
-from contactdamage import compat, rigid_modes
+from contactdamage import compat, linear, rigid_modes
 from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
 
@@ -142,14 +142,7 @@ class RunResult:
     reason: str
     history: list[StepRecord] = field(default_factory=list)
     cuts: int = 0
-
-
-def _linear_solver_options(kind: str) -> dict:
-    if kind == "gamg":
-        return {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-12}
-    if kind == "mumps":
-        return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-    return {"ksp_type": "preonly", "pc_type": "lu"}
+    linear: linear.SolveCounts = field(default_factory=linear.SolveCounts)
 
 
 _REASONS = {-1: "the residual could not be evaluated", -2: "too many residual evaluations",
@@ -429,24 +422,28 @@ class DisplacementSolver:
         s = problem.scene.solver
         self.b = fem_petsc.create_vector(problem.residual_form)
         self.A = fem_petsc.create_matrix(problem.jacobian_form)
-        # Contact against a master body: J = J_bulk + (I - P)^T (dr/du + dr/du_m P).
+        # Contact against a master body: J = J_bulk + (I - P)^T (dr/du + dr/du_m P), in a
+        # matrix with the union of both patterns, into which the bulk assembles directly.
         self.pairing = problem.pairing
-        self.A_bulk = self.A
         if self.pairing is not None:
-            fem_petsc.assemble_matrix(self.A_bulk, problem.jacobian_form, bcs=problem.bcs)
-            self.A_bulk.assemble()
-            self.A = self.pairing.create_matrix(self.A_bulk)
+            bulk = self.A
+            fem_petsc.assemble_matrix(bulk, problem.jacobian_form, bcs=problem.bcs)
+            bulk.assemble()
+            self.A = self.pairing.create_matrix(bulk)
+            bulk.destroy()
         self.x = compat.petsc_vec(problem.u).copy()
         self.snes = _newton_snes(problem.comm, prefix, (self._residual, self.b),
                                  (self._jacobian, self.A), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
-                    **_linear_solver_options(s.linear_solver)}
+                    **linear.direct_options(s.linear_solver)}
         if problem.contact is not None or problem.pairing is not None:
             # Contact makes this a semismooth Newton on the active set: an iterate that
             # changes the set can raise |F| far past PETSc's divergence test (1e4 x |F0|)
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
             defaults["snes_divergence_tolerance"] = -1
         _set_from_options(self.snes, prefix, defaults)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, s.linear_solver,
+                                     s.refactor_iterations)
         self.test = self.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         modes, size = SlidingModeSearch.displacement_modes(problem)
@@ -456,6 +453,7 @@ class DisplacementSolver:
                                              modes, size, self.test)
             self.snes.setLineSearchPreCheck(self.sliding)
         self.fallback = None
+        self.fallback_kept = None
         if problem.contact is not None or problem.pairing is not None:
             # Semismooth Newton without a line search is fast on contact, but it can
             # oscillate when slip leaves a body held by a few sticking nodes (a near-free
@@ -468,6 +466,9 @@ class DisplacementSolver:
                               {**defaults, "snes_type": "newtontr"})
             self.fallback_test = self.convergence_test(prefix + "fallback_", defaults)
             self.fallback.setConvergenceTest(self.fallback_test)
+            # Its short steps change the Jacobian least of all.
+            self.fallback_kept = linear.configure(self.fallback.getKSP(), prefix + "fallback_",
+                                                  s.linear_solver, s.refactor_iterations)
 
     @staticmethod
     def convergence_test(prefix: str, defaults: dict) -> NewtonTest:
@@ -497,12 +498,11 @@ class DisplacementSolver:
         fem_petsc.set_bc(b, p.bcs, x, -1.0)
 
     def _jacobian(self, snes, x, A, P) -> None:
-        bulk = self.A_bulk
-        bulk.zeroEntries()
-        fem_petsc.assemble_matrix(bulk, self.problem.jacobian_form, bcs=self.problem.bcs)
-        bulk.assemble()
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, self.problem.jacobian_form, bcs=self.problem.bcs)
+        A.assemble()
         if self.pairing is not None:
-            self.pairing.add_jacobian(A, bulk)
+            self.pairing.add_coupling(A)
 
     def solve(self) -> int:
         """Solve from the current ``u``; returns the number of Newton iterations.
@@ -518,6 +518,8 @@ class DisplacementSolver:
         scale = self.internal_force_norm()
         self.test.set_scale(s, scale)
         self.snes.setTolerances(atol=self.test.atol)
+        if self.kept is not None:
+            self.kept.set_atol(self.test.atol)
         guess = self.x.copy() if self.fallback is not None else None
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
@@ -527,6 +529,8 @@ class DisplacementSolver:
             guess.copy(self.x)  # start again from the same guess
             self.fallback_test.set_scale(s, scale)
             self.fallback.setTolerances(atol=self.fallback_test.atol)
+            if self.fallback_kept is not None:
+                self.fallback_kept.set_atol(self.fallback_test.atol)
             self.fallback.solve(None, self.x)
             reason = self.fallback.getConvergedReason()
             its = self.fallback.getIterationNumber()
@@ -539,6 +543,10 @@ class DisplacementSolver:
         self.x.copy(u_vec)
         compat.scatter_forward(self.problem.u)
         return iterations
+
+    def linear_contexts(self) -> tuple:
+        """The kept-factorisation contexts of its SNES and of the trust-region fallback."""
+        return self.kept, self.fallback_kept
 
     # --- the state as one vector, for the bordered Newton of DissipationControl ---------
 
@@ -580,8 +588,6 @@ class DisplacementSolver:
         if self.sliding is not None:
             self.sliding.destroy()
         self.A.destroy()
-        if self.A_bulk is not self.A:
-            self.A_bulk.destroy()
         self.b.destroy()
         self.x.destroy()
 
@@ -632,8 +638,10 @@ class MonolithicSolver:
                                  (self._jacobian, self.J), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
                     "snes_divergence_tolerance": -1,
-                    **_linear_solver_options(s.linear_solver)}
+                    **linear.direct_options(s.linear_solver)}
         _set_from_options(self.snes, prefix, defaults)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, s.linear_solver,
+                                     s.refactor_iterations)
         self.test = d.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         self.sliding = None
@@ -697,6 +705,8 @@ class MonolithicSolver:
         self._pack()
         self.test.set_scale(self.problem.scene.solver, d.internal_force_norm())
         self.snes.setTolerances(atol=self.test.atol)
+        if self.kept is not None:
+            self.kept.set_atol(self.test.atol)
         self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
         iterations = self.snes.getIterationNumber()
@@ -706,6 +716,10 @@ class MonolithicSolver:
         self._x_u.copy(compat.petsc_vec(self.problem.u))
         compat.scatter_forward(self.problem.u)
         return iterations
+
+    def linear_contexts(self) -> tuple:
+        """The kept-factorisation context of its SNES."""
+        return (self.kept,)
 
     def state_vector(self) -> PETSc.Vec:
         """A copy of the current state (u, eps_bar)."""
@@ -794,7 +808,8 @@ class DissipationControl:
         x.destroy()
         self.ksp = PETSc.KSP().create(problem.comm)
         self.ksp.setOptionsPrefix(prefix)
-        _set_from_options(self.ksp, prefix, _linear_solver_options(s.linear_solver))
+        _set_from_options(self.ksp, prefix, linear.direct_options(s.linear_solver))
+        self.kept = linear.configure(self.ksp, prefix, s.linear_solver, s.refactor_iterations)
         self.test = NewtonTest(-1.0)
         self.residuals: list[tuple[float, float]] = []
         # An iterate that dissipates next to nothing may not change the load factor by more
@@ -813,6 +828,8 @@ class DissipationControl:
         p, solver = self.problem, self.solver
         s = p.scene.solver
         self.test.set_scale(s, solver.internal_force_norm())
+        if self.kept is not None:
+            self.kept.set_atol(self.test.atol)
         x = solver.state_vector()
         dx = x.duplicate()
         h = 1e-6 / p.scene.loading.steps
@@ -1494,6 +1511,8 @@ def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None]
         raise
     finally:
         result.cuts = total_cuts
+        result.linear = linear.total(*solver.linear_contexts(),
+                                     *(arc.kept,) if arc is not None else ())
         if fixed_point is not None:
             fixed_point.destroy()
         if arc is not None:
@@ -1616,6 +1635,7 @@ def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord],
         raise
     finally:
         result.cuts = total_cuts
+        result.linear = linear.total(*solver.linear_contexts())
         fixed_point.destroy()
         balance.destroy()
         solver.destroy()

@@ -81,8 +81,15 @@ for model in args.models:
             "thesis_D_max": None if thesis is None else thesis[1],
         })
         if comm.rank == 0:
-            print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in rows[-1].items()},
-                  flush=True)
+            r = rows[-1]
+            status = (f"converged in {r['steps']} steps" if r["converged"]
+                      else f"stopped after {r['steps']} steps")
+            print(f"{model:>8} mu = {mu:<5g} {status}, {r['staggered_its']} staggered "
+                  f"iterations; D_max {r['D_max']:.3f}, von Mises max "
+                  f"{r['von_mises_MPa']:.1f} MPa, interface slip {r['interface_slip_m']:.3f} m; "
+                  f"{r['wall_time_s']:.1f} s" + ("" if thesis is None else
+                                                 f" (thesis: {r['thesis_converged']}, D_max "
+                                                 f"{r['thesis_D_max']:g})"), flush=True)
 
 if comm.rank == 0:
     write_csv(rows, args.table / "friction_sweep.csv")

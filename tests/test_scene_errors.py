@@ -14,7 +14,7 @@ from conftest import stderr_once
 from mpi4py import MPI
 
 from contactdamage import cli
-from contactdamage.scene import load_scene, resolved_table, scene_from_dict, to_toml
+from contactdamage.scene import SceneError, load_scene, resolved_table, scene_from_dict, to_toml
 
 GOOD = """
 name = "t"
@@ -113,6 +113,9 @@ HUGE = [
     (GOOD, ["--set", "output.profile_points=1000000000"],
      "output.profile_points: must be <= 100000"),
     (GOOD, ["--set", "solver.max_step_cuts=1000"], "solver.max_step_cuts: must be <= 50"),
+    (GOOD, ["--set", "solver.refactor_iterations=-1"], "solver.refactor_iterations: must be >= 0"),
+    (GOOD, ["--set", "solver.refactor_iterations=5000"],
+     "solver.refactor_iterations: must be <= 1000"),
     (GOOD, ["--set", "solver.energy_tolerance=1.5"], "solver.energy_tolerance: must be in [0, 1)"),
     (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
     ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
@@ -251,6 +254,22 @@ def test_overrides_apply():
     assert scene.loading.steps == 7
     assert scene.materials["block"].E == 3e10
     assert scene.supports[0].fix == ("x", "y")
+
+
+def test_overrides_append_array_entries():
+    """The index one past the last entry adds a support or a contact; a scene without any
+    contact gets its first one; an index beyond that is refused in one line."""
+    scene = load_scene("block_compression", ["supports.2.point=[1.0, 0.0]",
+                                             'supports.2.fix=["y"]'])
+    assert len(scene.supports) == 3 and scene.supports[2].fix == ("y",)
+    scene = load_scene("block_compression", ['contact.0.slave="right"',
+                                             'contact.0.obstacle="plane"',
+                                             "contact.0.point=[1.1, 0.0]",
+                                             "contact.0.normal=[-1.0, 0.0]"])
+    assert len(scene.contacts) == 1 and scene.contacts[0].slave == "right"
+    with pytest.raises(SceneError, match=r"^supports\.5\.fix: no such array entry given with "
+                                         r"--set \(there are 2; index 2 adds one\)"):
+        load_scene("block_compression", ['supports.5.fix=["y"]'])
 
 
 @pytest.mark.serial

@@ -10,6 +10,7 @@
 * Loads by obstacles alone (``loading.kind = "none"``) and the run's step budget.
 """
 
+import re
 import types
 
 import numpy as np
@@ -24,6 +25,7 @@ from dolfinx import fem
 from contactdamage import cli, compat
 from contactdamage import solver as solvers
 from contactdamage.geometry import build_mesh
+from contactdamage.output import curve_labels
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import SceneError, load_scene, scene_from_dict
@@ -374,6 +376,49 @@ def test_loading_none_reports_the_punch_force(shared_tmp):
     np.testing.assert_allclose(rows["displacement"], 1e-3 * rows["load_factor"], rtol=1e-12)
     assert np.all(np.diff(rows["force"]) > 0) and rows["force"][-1] > 1e5
     np.testing.assert_allclose(rows["contact_force"], 2 * rows["force"], rtol=1e-5)
+    # One column per [[contact]] entry: the base (0, with friction) and the punch (1). They
+    # sum to contact_force; the punch's resultant is vertical (symmetry, to 1e-9 of it here)
+    # and the base's equals it by vertical equilibrium.
+    np.testing.assert_allclose(rows["contact0_force"] + rows["contact1_force"],
+                               rows["contact_force"], rtol=1e-12)
+    np.testing.assert_allclose(rows["contact1_force"], rows["force"], rtol=1e-6)
+    np.testing.assert_allclose(rows["contact0_force"], rows["force"], rtol=1e-5)
+    np.testing.assert_allclose(rows["contact0_tangential_force"], rows["tangential_force"],
+                               rtol=1e-12)
+    assert "contact1_tangential_force" not in rows.dtype.names  # a frictionless punch
+    # contact_nodes.csv names each node's entry: the base's at y = 0, the punch's on top.
+    nodes = np.genfromtxt(shared_tmp / "punch" / "contact_nodes.csv", delimiter=",",
+                          names=True)
+    np.testing.assert_array_equal(np.unique(nodes["contact"]), [0.0, 1.0])
+    assert np.all(np.abs(nodes["y"][nodes["contact"] == 0]) < 1e-12)
+    assert np.all(nodes["y"][nodes["contact"] == 1] > 0.09)
+
+
+def test_output_force_picks_the_curve(shared_tmp):
+    """output.force = "contact.0": the force column (console, peak_force, the plot) is the
+    base's normal force; the displacement stays the punch's travel; the plot names both."""
+    scene = _elastic_punch(['output.force="contact.0"', "output.plots=true"])
+    summary = run_scene(scene, shared_tmp / "base", quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(shared_tmp / "base" / "history.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(rows["force"], rows["contact0_force"], rtol=1e-12)
+    np.testing.assert_allclose(rows["displacement"], 1e-3 * rows["load_factor"], rtol=1e-12)
+    assert summary["peak_force"] == pytest.approx(rows["contact0_force"].max(), rel=1e-12)
+    assert curve_labels(scene) == ("contact 1 travel (circle)",
+                                   "contact 0 normal force (bottom)")
+    assert curve_labels(_elastic_punch([])) == ("contact 1 travel (circle)",
+                                                "contact 1 force along its motion")
+    if MPI.COMM_WORLD.rank == 0:
+        assert (shared_tmp / "base" / "force_displacement.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("value, message", [
+    ('"contact.2"', "output.force: 'contact.2': the scene has 2 [[contact]] entries"),
+    ('"reaction"', 'output.force: expected "load" or "contact.<i>"'),
+    ('"contact.x"', 'output.force: expected "load" or "contact.<i>"')])
+def test_output_force_errors(value, message):
+    with pytest.raises(SceneError, match="^" + re.escape(message)):
+        load_scene("punch", [f"output.force={value}"])
 
 
 def test_default_loading_on_a_contact_boundary_is_refused():

@@ -1,0 +1,149 @@
+"""The kept factorisation (contactdamage.linear) against direct solves."""
+
+import numpy as np
+import pytest
+
+from mpi4py import MPI
+
+from petsc4py import PETSc
+
+from contactdamage import linear
+
+
+def _laplacian(comm, n: int, shift: dict[int, float]) -> PETSc.Mat:
+    """The 1D Dirichlet Laplacian (2 on the diagonal, -1 beside it) plus ``shift`` on the
+    diagonal rows given: a change of rank len(shift)."""
+    A = PETSc.Mat().createAIJ((n, n), nnz=3, comm=comm)
+    start, end = A.getOwnershipRange()
+    for i in range(start, end):
+        A.setValue(i, i, 2.0 + shift.get(i, 0.0))
+        if i > 0:
+            A.setValue(i, i - 1, -1.0)
+        if i < n - 1:
+            A.setValue(i, i + 1, -1.0)
+    A.assemble()
+    return A
+
+
+def _direct(A: PETSc.Mat, b: PETSc.Vec) -> PETSc.Vec:
+    ksp = PETSc.KSP().create(A.getComm())
+    ksp.setOperators(A)
+    ksp.setType("preonly")
+    ksp.getPC().setType("lu")
+    ksp.getPC().setFactorSolverType("mumps")
+    x = b.duplicate()
+    ksp.solve(b, x)
+    ksp.destroy()
+    return x
+
+
+def _outer(comm, refactor_iterations: int):
+    ksp = PETSc.KSP().create(comm)
+    context = linear.configure(ksp, "test_kept_", "mumps", refactor_iterations)
+    return ksp, context
+
+
+@pytest.mark.parametrize("refactor_iterations", [0, 4])
+def test_kept_factorisation_solves_as_a_direct_solve(refactor_iterations):
+    """A rank-2 change of the operator: with a kept factorisation GMRES needs at most
+    rank + 1 = 3 iterations and no new factorisation; the solution is the direct solve's
+    to the GMRES tolerance (1e-8 of |b|, the operator's condition number ~ n^2 / 4 times
+    that at most in x). With refactor_iterations = 0 every solve factorises."""
+    comm = MPI.COMM_WORLD
+    n = 200
+    A = _laplacian(comm, n, {})
+    b = A.createVecLeft()
+    b.setArray(np.sin(np.arange(*b.getOwnershipRange()) * 0.1) + 1.0)
+    ksp, context = _outer(comm, refactor_iterations)
+    ksp.setOperators(A)
+    x = b.duplicate()
+    ksp.solve(b, x)
+    assert context.counts.factorisations == 1
+    # The same matrix object changed in place, as SNES changes its Jacobian.
+    changed = _laplacian(comm, n, {50: 3.0, 120: -0.5})
+    changed.copy(A)
+    ksp.setOperators(A)
+    ksp.solve(b, x)
+    exact = _direct(changed, b)
+    error = x.copy()
+    error.axpy(-1.0, exact)
+    assert error.norm() <= 1e-8 * (n * n / 4) * exact.norm()
+    if refactor_iterations:
+        assert context.counts.factorisations == 1
+        assert 1 <= context.counts.kept_iterations <= 3
+    else:
+        assert context.counts.factorisations == 2
+        assert context.counts.kept_iterations == 0
+    assert context.counts.solves == 2
+    for obj in (ksp, A, changed, b, x, exact, error):
+        obj.destroy()
+
+
+def test_kept_factorisation_gives_way_to_a_new_one():
+    """An operator far from the factorised one (a full-rank change): GMRES fails within
+    2 x refactor_iterations, the solve factorises and is exact, and the next solve
+    factorises too (the back-off)."""
+    comm = MPI.COMM_WORLD
+    n = 200
+    A = _laplacian(comm, n, {})
+    b = A.createVecLeft()
+    b.set(1.0)
+    ksp, context = _outer(comm, 2)
+    ksp.setOperators(A)
+    x = b.duplicate()
+    ksp.solve(b, x)
+    far = _laplacian(comm, n, {i: 0.3 * (1 + i % 7) for i in range(n)})
+    far.copy(A)
+    ksp.setOperators(A)
+    ksp.solve(b, x)
+    assert context.counts.factorisations == 2
+    assert context.counts.kept_iterations == 4  # the failed GMRES: 2 x 2 iterations
+    exact = _direct(far, b)
+    error = x.copy()
+    error.axpy(-1.0, exact)
+    assert error.norm() <= 1e-12 * exact.norm()
+    ksp.solve(b, x)  # the back-off: a new factorisation although A is unchanged
+    assert context.counts.factorisations == 3
+    for obj in (ksp, A, far, b, x, exact, error):
+        obj.destroy()
+
+
+def test_user_ksp_type_is_left_alone():
+    opts = PETSc.Options()
+    opts["test_user_ksp_type"] = "gmres"
+    try:
+        ksp = PETSc.KSP().create(MPI.COMM_WORLD)
+        assert linear.configure(ksp, "test_user_", "mumps", 4) is None
+        assert linear.configure(ksp, "test_other_", "gamg", 4) is None
+        ksp.destroy()
+    finally:
+        opts.delValue("test_user_ksp_type")
+
+
+def test_run_with_kept_factorisations_equals_direct(tmp_path_factory):
+    """The staggered loop of a damaging block with friction (Jacobians that change by the
+    damage and the active set): keeping factorisations changes the path by far less than
+    the solver's tolerances, and makes fewer factorisations than solves."""
+    from contactdamage.run import run_scene
+    from contactdamage.scene import load_scene
+
+    comm = MPI.COMM_WORLD
+    summaries = {}
+    for r in (0, 4):
+        scene = load_scene("block_compression_friction", [
+            "geometry.mesh_size=0.05", "loading.steps=8", "loading.value=-1.0e-3",
+            "solver.scheme=\"staggered\"",
+            "solver.energy_tolerance=0.0", f"solver.refactor_iterations={r}",
+            "output.fields=false", "output.plots=false"])
+        out = comm.bcast(str(tmp_path_factory.mktemp(f"kept{r}")) if comm.rank == 0 else None)
+        summaries[r] = run_scene(scene, out, comm, quiet=True)
+        history = np.genfromtxt(f"{out}/history.csv", delimiter=",", names=True)
+        summaries[r]["forces"] = history["force"]
+    direct, kept = summaries[0], summaries[4]
+    assert direct["converged"] and kept["converged"]
+    assert direct["factorisations"] == direct["linear_solves"] > 0
+    assert kept["factorisations"] < kept["linear_solves"]
+    scale = np.abs(direct["forces"]).max()
+    # Equilibrium is met to residual_tolerance = 1e-6 of the internal forces.
+    assert np.abs(kept["forces"] - direct["forces"]).max() <= 1e-6 * scale
+    assert kept["D_max"] == pytest.approx(direct["D_max"], abs=1e-6)

@@ -75,7 +75,8 @@ class KeptFactorisation:
 
     Args:
         comm: The communicator.
-        prefix: Options prefix of the outer KSP; the inner ones read ``<prefix>kept_``.
+        prefix: Options prefix of the outer KSP, which the factorisation reads; the GMRES
+            on a kept factorisation reads ``<prefix>kept_``.
         kind: ``solver.linear_solver`` (``"mumps"`` or ``"lu"``).
         refactor_iterations: A solve that needed more GMRES iterations than this is
             followed by a new factorisation.
@@ -90,8 +91,6 @@ class KeptFactorisation:
         self.pc.setType(options["pc_type"])
         if "pc_factor_mat_solver_type" in options:
             self.pc.setFactorSolverType(options["pc_factor_mat_solver_type"])
-        self.pc.setOptionsPrefix(prefix + "kept_")
-        self.pc.setFromOptions()
         self.kept = PETSc.KSP().create(comm)
         self.kept.setType(PETSc.KSP.Type.GMRES)
         self.kept.setPCSide(PETSc.PC.Side.RIGHT)
@@ -99,8 +98,13 @@ class KeptFactorisation:
         limit = max(2 * refactor_iterations, 1)
         self.kept.setTolerances(rtol=KEPT_RTOL, atol=0.0, max_it=limit)
         self.kept.setGMRESRestart(limit)
-        self.kept.setOptionsPrefix(prefix + "kept_")
+        self.kept.setOptionsPrefix(prefix + "kept_")  # the GMRES reads <prefix>kept_ksp_*
         self.kept.setFromOptions()
+        # The factorisation reads the outer KSP's own options (-<prefix>pc_*,
+        # -<prefix>mat_mumps_*), as the direct solve did before this context (the KSP's
+        # prefix above was handed to its PC too).
+        self.pc.setOptionsPrefix(prefix)
+        self.pc.setFromOptions()
         self.due = True  # factorise at the next solve
         self.backoff = 0  # the fresh factorisations that followed the last failure
         self.fresh_left = 0  # those still to come

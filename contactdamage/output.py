@@ -25,7 +25,7 @@ from dolfinx import fem
 
 from contactdamage import compat, mazars, xdmf
 from contactdamage.problem import DamageProblem
-from contactdamage.scene import resolved_table, to_toml
+from contactdamage.scene import moving_contacts, resolved_table, to_toml
 from contactdamage.solver import RunResult, StepRecord
 
 # ``control`` is a column only for scenes with a [control] section.
@@ -63,7 +63,7 @@ def curve_labels(scene) -> tuple[str, str]:
     """What the ``displacement`` and ``force`` columns of ``history.csv`` are, in words (the
     curve ``output.force`` names)."""
     lo = scene.loading
-    moving = [i for i, c in enumerate(scene.contacts) if c.motion and any(c.motion)]
+    moving = moving_contacts(scene)
     if lo.kind == "displacement":
         driving = (f"imposed {lo.component} displacement of {lo.group}",
                    f"reaction on {lo.group}, {lo.component}")
@@ -140,20 +140,20 @@ class ResultsWriter:
         return [(prefix, c) for prefix, c in (("contact", p.contact), ("interface", p.pairing))
                 if c is not None]
 
-    def _contact_sensors(self) -> dict:
-        """Name -> callable of the per-step contact sensors the scene has (none without).
+    def _sum_columns(self) -> list[str]:
+        """The summed contact force columns the scene has (none without contact).
 
         ``contact_force`` and ``tangential_force`` sum over the rigid-obstacle pairs,
         ``interface_force`` and ``interface_tangential_force`` over the pairs between two
-        bodies (their slave sides).
+        bodies (their slave sides). In the order of :meth:`_contact_values`.
         """
-        sensors = {}
+        columns = []
         for prefix, c in self._contacts():
-            sensors[f"{prefix}_force"] = c.force
+            columns.append(f"{prefix}_force")
             if c.friction.active:
-                name = "tangential_force" if prefix == "contact" else f"{prefix}_tangential_force"
-                sensors[name] = c.friction.force
-        return sensors
+                columns.append("tangential_force" if prefix == "contact"
+                               else f"{prefix}_tangential_force")
+        return columns
 
     def _control_columns(self) -> list[str]:
         """The ``control`` column of a scene under indirect control (none without)."""
@@ -172,19 +172,24 @@ class ResultsWriter:
 
     def _contact_columns(self) -> list[str]:
         """Extra history columns of a scene with contact (none without)."""
-        return list(self._contact_sensors()) + [name for name, _, _ in self._pair_columns()]
+        return self._sum_columns() + [name for name, _, _ in self._pair_columns()]
 
     def _contact_values(self) -> list[float]:
-        """The contact sensors of the current state (collective)."""
-        normal, tangential = {}, {}
+        """The contact force columns of the current state (collective): each pair's force
+        is assembled once, and the sums are those of the pairs (as ``force()`` sums them)."""
+        sums, normal, tangential = [], {}, {}
         for _, c in self._contacts():
-            normal.update(c.pair_forces())
+            forces = c.pair_forces()
+            sums.append(sum(forces.values()))
+            normal.update(forces)
             if c.friction.active:
-                tangential.update(c.friction.pair_forces())
+                forces = c.friction.pair_forces()
+                sums.append(sum(forces.values()))
+                tangential.update(forces)
         # A friction that starts later (friction_from) is still 0 before it.
         pairs = [tangential.get(i, 0.0) if along else normal[i]
                  for _, i, along in self._pair_columns()]
-        return [sensor() for sensor in self._contact_sensors().values()] + pairs
+        return sums + pairs
 
     def cell_average(self, values: np.ndarray) -> np.ndarray:
         """Quadrature-weighted cell means of point values, (num_cells_with_ghosts,)."""

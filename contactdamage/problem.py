@@ -24,7 +24,7 @@ from dolfinx import mesh as dmesh
 from contactdamage import compat, contact, mazars, pairing
 from contactdamage.geometry import MeshData
 from contactdamage.nonlocal_ import GradientSmoother, make_regularisation
-from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError
+from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError, moving_contacts
 
 
 def quadrature_degree(cell_name: str, degree: int) -> int:
@@ -524,25 +524,44 @@ class DamageProblem:
     def load_point(self) -> tuple[float, float]:
         """(displacement, force) of the curve ``output.force`` names: by default the
         loading's (imposed or mean displacement, and reaction; with ``kind = "none"`` the
-        first moving obstacle's), or a ``[[contact]]`` entry's."""
-        which = self.scene.output.force
-        if which != "load":
-            return self._contact_point(int(which.partition(".")[2]))
-        return self._loading_point()
-
-    def _loading_point(self) -> tuple[float, float]:
-        """(displacement, force) of ``[loading]`` (``output.force = "load"``)."""
+        first moving obstacle's travel and push), or a ``[[contact]]`` entry's."""
         lo = self.scene.loading
+        if self.scene.output.force != "load":
+            return self._contact_point(int(self.scene.output.force.partition(".")[2]))
         if lo.kind == "displacement":
             return float(self.imposed.value), self.reaction()
-        if lo.kind == "none":
-            moving = [pair.index for pair in ([] if self.contact is None else self.contact.pairs)
-                      if np.linalg.norm(pair.obstacle.motion) > 0]
-            return self._contact_point(moving[0]) if moving else (0.0, 0.0)
+        if lo.kind == "pressure":
+            force = self.comm.allreduce(fem.assemble_scalar(self._load_form), op=MPI.SUM)
+            return self._mean_displacement(), -force
+        moving = moving_contacts(self.scene)
+        return self._contact_point(moving[0]) if moving else (0.0, 0.0)
+
+    def _mean_displacement(self) -> float:
+        """Mean displacement of the pressure-loaded group along the load (m)."""
         area = self.comm.allreduce(fem.assemble_scalar(self._area_form), op=MPI.SUM)
-        mean = self.comm.allreduce(fem.assemble_scalar(self._mean_disp_form), op=MPI.SUM) / area
-        force = self.comm.allreduce(fem.assemble_scalar(self._load_form), op=MPI.SUM)
-        return mean, -force
+        return self.comm.allreduce(fem.assemble_scalar(self._mean_disp_form), op=MPI.SUM) / area
+
+    def _load_displacement(self) -> float:
+        """The displacement that drives the run: imposed, mean under a pressure, or the first
+        moving obstacle's travel (0 without one)."""
+        lo = self.scene.loading
+        if lo.kind == "displacement":
+            return float(self.imposed.value)
+        if lo.kind == "pressure":
+            return self._mean_displacement()
+        moving = moving_contacts(self.scene)
+        return self._travel(self._rigid_pair(moving[0])) if moving else 0.0
+
+    def _rigid_pair(self, index: int):
+        """The rigid-obstacle pair of ``[[contact]]`` entry ``index`` (None: a two-body
+        entry)."""
+        pairs = [] if self.contact is None else self.contact.pairs
+        return next((pair for pair in pairs if pair.index == index), None)
+
+    def _travel(self, pair) -> float:
+        """How far a rigid obstacle has moved along its motion (m)."""
+        length = float(np.linalg.norm(pair.obstacle.motion))
+        return pair.obstacle.motion_scale(float(self.load_factor.value)) * length
 
     def _contact_point(self, index: int) -> tuple[float, float]:
         """(displacement, force) of ``[[contact]]`` entry ``index``. A moving rigid obstacle:
@@ -550,17 +569,13 @@ class DamageProblem:
         direction (N; positive when it pushes the body along its motion, as a punch does).
         Otherwise the loading's displacement (with ``kind = "none"``: the first moving
         obstacle's travel) and the entry's normal contact force."""
-        pairs = [] if self.contact is None else self.contact.pairs
-        for pair, force in zip(pairs, self.contact.force_vectors() if pairs else [], strict=True):
+        pair = self._rigid_pair(index)
+        if pair is not None and index in moving_contacts(self.scene):
             motion = pair.obstacle.motion
-            length = float(np.linalg.norm(motion))
-            if pair.index == index and length > 0:
-                travel = pair.obstacle.motion_scale(float(self.load_factor.value)) * length
-                return travel, float(force @ motion) / length
-        forces = {} if self.contact is None else self.contact.pair_forces()
-        if self.pairing is not None:
-            forces.update(self.pairing.pair_forces())
-        return self._loading_point()[0], forces[index]
+            force = self.contact.force_vectors()[self.contact.pairs.index(pair)]
+            return self._travel(pair), float(force @ motion) / float(np.linalg.norm(motion))
+        forces = self.contact.pair_forces() if pair is not None else self.pairing.pair_forces()
+        return self._load_displacement(), forces[index]
 
     def num_dofs(self) -> int:
         """Global number of displacement dofs."""

@@ -732,6 +732,11 @@ def _check_output(o: Output) -> None:
         raise SceneError("output.profile_points", f"must be >= 2, got {o.profile_points}")
 
 
+def moving_contacts(scene: Scene) -> list[int]:
+    """The ``[[contact]]`` indices of the obstacles that move (a non-zero ``motion``)."""
+    return [i for i, c in enumerate(scene.contacts) if any(c.motion)]
+
+
 def _check_force_curve(o: Output, contacts: tuple[Contact, ...]) -> None:
     """``output.force``: ``"load"`` or ``"contact.<i>"`` for an entry of ``[[contact]]``."""
     if o.force == "load":

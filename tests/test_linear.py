@@ -108,6 +108,28 @@ def test_kept_factorisation_gives_way_to_a_new_one():
         obj.destroy()
 
 
+def test_user_factorisation_options_reach_mumps():
+    """-<prefix>mat_mumps_* reaches the factorisation, as it reached the direct solve before
+    the context (here ICNTL(14), the workspace margin)."""
+    opts = PETSc.Options()
+    opts["test_mumps_mat_mumps_icntl_14"] = 77
+    try:
+        comm = MPI.COMM_WORLD
+        A = _laplacian(comm, 50, {})
+        b = A.createVecLeft()
+        b.set(1.0)
+        x = b.duplicate()
+        ksp = PETSc.KSP().create(comm)
+        context = linear.configure(ksp, "test_mumps_", "mumps", 4)
+        ksp.setOperators(A)
+        ksp.solve(b, x)
+        assert context.pc.getFactorMatrix().getMumpsIcntl(14) == 77
+        for obj in (ksp, A, b, x):
+            obj.destroy()
+    finally:
+        opts.delValue("test_mumps_mat_mumps_icntl_14")
+
+
 def test_user_ksp_type_is_left_alone():
     opts = PETSc.Options()
     opts["test_user_ksp_type"] = "gmres"

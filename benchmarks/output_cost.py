@@ -22,7 +22,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.solver import StepRecord
+from contactdamage.stepping import StepRecord
 from contactdamage.xdmf import TimeSeriesFile
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

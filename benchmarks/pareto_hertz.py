@@ -33,7 +33,7 @@ from contactdamage import hertz
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 from contactdamage.tables import write_csv
 
 METHODS = {
@@ -65,7 +65,7 @@ def measure(overrides: list[str]) -> dict:
     problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
     comm.barrier()
     start = time.perf_counter()
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     solve = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
     R, body = scene.geometry.radius, scene.materials["cylinder"]
     a, p0 = hertz.closed_form(2 * R * scene.loading.value, R, body.E, body.nu)

@@ -23,7 +23,7 @@ from contactdamage import hertz
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
 COLUMNS = ["study", "scene", "method", "converged", "load_factor", "steps", "cuts",
@@ -38,7 +38,7 @@ def run(study: str, scene_name: str, method: str, overrides: list[str], wall: fl
                                     "output.fields=false", "output.plots=false"])
     start = time.perf_counter()
     problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=scene.dim))
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     history = result.history
     row = {"study": study, "scene": scene_name, "method": method,
            "converged": result.converged,

@@ -122,7 +122,7 @@ def run(spec: str | Path | dict | Scene, out_dir: str | Path, *overrides: str,
         out_dir: The results folder (as ``contactdamage run --out``).
         overrides: As for :func:`scene`.
         on_step: Called on every rank after each converged step has been written, with its
-            :class:`~contactdamage.solver.StepRecord` (``step``, ``load_factor``,
+            :class:`~contactdamage.stepping.StepRecord` (``step``, ``load_factor``,
             ``displacement``, ``force``, ``D_max``, the energies), e.g. for a live plot.
         quiet: No progress lines on the console.
         comm: The communicator (``MPI.COMM_WORLD`` by default).
@@ -139,4 +139,30 @@ def run(spec: str | Path | dict | Scene, out_dir: str | Path, *overrides: str,
     validated = scene(spec, *overrides)
     run_scene(validated, Path(out_dir), comm, quiet=quiet, on_step=on_step)
     comm.barrier()  # rank 0 wrote the files
+    return Results.read(out_dir)
+
+
+def restart(out_dir: str | Path, *overrides: str, on_step: Callable | None = None,
+            quiet: bool = True, comm=None) -> Results:
+    """Continue the run whose results are in ``out_dir`` from its last checkpoint (as
+    ``contactdamage run --restart out_dir``) and return its results, the steps before the
+    checkpoint included.
+
+    Args:
+        out_dir: The results folder of the run.
+        overrides: ``solver.max_steps=...`` and ``solver.max_wall_time=...`` only.
+        on_step, quiet, comm: As for :func:`run` (``on_step`` sees the new steps).
+
+    Raises:
+        SceneError: Another key is overridden, or the folder holds no checkpoint of its
+            scene.
+    """
+    from mpi4py import MPI
+
+    from contactdamage.run import restart_scene, run_scene
+
+    comm = MPI.COMM_WORLD if comm is None else comm
+    run_scene(restart_scene(out_dir, list(overrides)), Path(out_dir), comm, quiet=quiet,
+              on_step=on_step, restart=True)
+    comm.barrier()
     return Results.read(out_dir)

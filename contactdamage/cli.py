@@ -47,10 +47,14 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=_version())
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     run = sub.add_parser("run", help="run a scene and write its results")
-    run.add_argument("scene", help="a .toml scene file or a built-in scene name")
+    run.add_argument("scene", nargs="?", help="a .toml scene file or a built-in scene name")
     run.add_argument("--out", type=Path, help="results folder (default results/<name>)")
     run.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="KEY=VALUE", help="override a scene entry, e.g. loading.steps=10")
+    run.add_argument("--restart", type=Path, metavar="DIR",
+                     help="continue the run whose results are in DIR from its last checkpoint "
+                          "(no scene, no --out; --set only solver.max_steps and "
+                          "solver.max_wall_time)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     check = sub.add_parser("check", help="validate a scene (and its names against its mesh) "
                                          "without running it")
@@ -98,8 +102,19 @@ def main(argv: list[str] | None = None) -> int:
         for name, description in builtin_scenes().items():
             print(f"{name:24s} {description}")
         return 0
+    restart = args.command == "run" and args.restart is not None
+    if args.command == "run" and not restart and args.scene is None:
+        _parser().error("the following arguments are required: scene (or --restart DIR)")
     try:
-        scene = load_scene(args.scene, args.overrides)
+        if restart:
+            from contactdamage.run import restart_scene
+
+            if args.scene is not None or args.out is not None:
+                raise SceneError("--restart", "continues the run in its own folder: give no "
+                                              "scene and no --out with it")
+            scene = restart_scene(args.restart, args.overrides)
+        else:
+            scene = load_scene(args.scene, args.overrides)
         if args.command == "check":  # the names against the gmsh mesh, then as a run would
             from mpi4py import MPI
 
@@ -123,10 +138,11 @@ def main(argv: list[str] | None = None) -> int:
         from contactdamage.output import ResultsWriteError
         from contactdamage.run import Interrupted, StopSignals, run_scene
 
-        out = args.out or Path("results") / scene.name
+        out = args.restart or args.out or Path("results") / scene.name
         try:
             with StopSignals() as stop:
-                summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=args.quiet, stop=stop)
+                summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=args.quiet, stop=stop,
+                                    restart=restart)
         except Interrupted as err:
             if MPI.COMM_WORLD.rank == 0:
                 sys.stderr.write(f"{err}: the completed steps and summary.json are in {out}\n")

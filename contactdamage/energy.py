@@ -278,6 +278,21 @@ class EnergyBalance:
         work = self.bulk_work - self.contact_work + self.obstacle_work + normal_spring
         return Energies(work, self.stored, contact_energy, self.damage, self.friction)
 
+    # The sums and last values a checkpoint keeps (the same on every rank).
+    _SUMS = ("remainder", "bulk_work", "obstacle_work", "contact_work", "stored", "damage",
+             "friction", "_lam_prev")
+
+    def exchange_state(self, store) -> None:
+        """Hand the balance so far to a checkpoint store, or take it up from one."""
+        store.function("balance_u_prev", self.u_prev)
+        store.function("balance_D_prev", self.D_prev)
+        store.vector("balance_f_prev", self._f_prev, self.problem.V)
+        store.vector("balance_c_prev", self._c_prev, self.problem.V)
+        for k in self._SUMS:
+            setattr(self, k, store.number(f"balance_{k.lstrip('_')}", getattr(self, k)))
+        F_prev = store.number("balance_F_prev", [F.tolist() for F in self._F_prev])
+        self._F_prev = [np.array(F, dtype=float) for F in F_prev]
+
     def destroy(self) -> None:
         for vec in (self._f, self._f_prev, self._c, self._c_prev):
             vec.destroy()

@@ -215,6 +215,30 @@ class Friction:
         for f, values in zip(self._history_fields(), state[1], strict=True):
             f.x.array[:] = values
 
+    def exchange_state(self, store, prefix: str) -> None:
+        """Hand the committed history and the state the last step started from (see
+        :meth:`_as_stepped`) to a checkpoint store, or take them up from one
+        (:meth:`DamageProblem.exchange_state`)."""
+        if not self.active:
+            return
+        fields = self._history_fields()
+        self.load_committed.value = store.number(f"{prefix}load",
+                                                 float(self.load_committed.value))
+        for i, f in enumerate(fields):
+            store.function(f"{prefix}history{i}", f)
+        if not store.number(f"{prefix}started", self._step_start is not None):
+            self._step_start = None
+            return
+        load = store.number(f"{prefix}start_load", self._step_start and self._step_start[0])
+        start = []
+        for i, f in enumerate(fields):
+            scratch = fem.Function(f.function_space)
+            if not store.reading:
+                scratch.x.array[:] = self._step_start[1][i]
+            store.function(f"{prefix}start{i}", scratch)
+            start.append(scratch.x.array.copy())
+        self._step_start = (load, start)
+
     # --- predictor ------------------------------------------------------------------------
 
     def predict(self, lam: float, target: float) -> None:

@@ -460,6 +460,12 @@ class CyclingPoints:
         self.held[:] = False
         self._grows = None
 
+    def history(self) -> dict[str, np.ndarray]:
+        """What outlives a step (a checkpoint's share, filled in place on reading): the
+        held values, the law's, and the secant's memory."""
+        return {"value": self.value, "free": self.free, "previous": self.previous,
+                "bracket": self.bracket}
+
     def gap(self) -> float:
         """The largest gap between a held value and the point law, at the last hold()."""
         held = self.held

@@ -26,7 +26,7 @@ from dolfinx import fem
 from contactdamage import compat, mazars, xdmf
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import moving_contacts, resolved_table, to_toml
-from contactdamage.solver import RunResult, StepRecord
+from contactdamage.stepping import RunResult, StepRecord
 
 # ``control`` is a column only for scenes with a [control] section.
 HISTORY_COLUMNS = [f.name for f in dataclasses.fields(StepRecord) if f.name != "control"]
@@ -83,6 +83,55 @@ def curve_labels(scene) -> tuple[str, str]:
     return driving[0], f"contact {index} normal force ({c.slave})"
 
 
+def _contacts(problem: DamageProblem) -> list[tuple[str, object]]:
+    """``(prefix, contact)`` of the rigid-obstacle pairs and of the two-body pairs."""
+    return [(prefix, c) for prefix, c in (("contact", problem.contact),
+                                          ("interface", problem.pairing)) if c is not None]
+
+
+def _control_columns(problem: DamageProblem) -> list[str]:
+    """The ``control`` column of a scene under indirect control (none without)."""
+    return ["control"] if problem.scene.control is not None else []
+
+
+def _sum_columns(problem: DamageProblem) -> list[str]:
+    """The summed contact force columns the scene has (none without contact).
+
+    ``contact_force`` and ``tangential_force`` sum over the rigid-obstacle pairs,
+    ``interface_force`` and ``interface_tangential_force`` over the pairs between two
+    bodies (their slave sides). In the order of :meth:`ResultsWriter._contact_values`.
+    """
+    columns = []
+    for prefix, c in _contacts(problem):
+        columns.append(f"{prefix}_force")
+        if c.friction.active:
+            columns.append("tangential_force" if prefix == "contact"
+                           else f"{prefix}_tangential_force")
+    return columns
+
+
+def _pair_columns(problem: DamageProblem) -> list[tuple[str, int, bool]]:
+    """``(column, [[contact]] index, tangential)`` of the per-pair force columns:
+    ``contact<i>_force`` for every entry, ``contact<i>_tangential_force`` for those
+    with friction."""
+    columns = []
+    for i, spec in enumerate(problem.scene.contacts):
+        columns.append((f"contact{i}_force", i, False))
+        if spec.friction > 0:
+            columns.append((f"contact{i}_tangential_force", i, True))
+    return columns
+
+
+def _contact_columns(problem: DamageProblem) -> list[str]:
+    """Extra history columns of a scene with contact (none without)."""
+    return _sum_columns(problem) + [name for name, _, _ in _pair_columns(problem)]
+
+
+def history_columns(problem: DamageProblem) -> list[str]:
+    """The header of ``history.csv``."""
+    return HISTORY_COLUMNS + _control_columns(problem) + _contact_columns(problem)
+
+
 class ResultsWriteError(OSError):
     """The results could not be written (a full disk, an I/O error); the steps written
     before are intact. Raised on every rank."""
@@ -94,9 +143,11 @@ class ResultsWriter:
     Args:
         out_dir: Output folder (created).
         problem: The problem being solved.
+        resume: The last step of a run continued from its checkpoint: the files are kept
+            up to it (``history.csv`` and ``fields.xdmf`` cut back to it) and go on.
     """
 
-    def __init__(self, out_dir: Path, problem: DamageProblem):
+    def __init__(self, out_dir: Path, problem: DamageProblem, resume: StepRecord | None = None):
         self.out_dir = Path(out_dir)
         self.problem = problem
         self.comm = problem.comm
@@ -107,10 +158,15 @@ class ResultsWriter:
         def start() -> None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             (self.out_dir / "scene.toml").write_text(to_toml(resolved_table(scene)) + "\n")
-            self._history_file = open(self.out_dir / "history.csv", "w", newline="")
+            path = self.out_dir / "history.csv"
+            if resume is not None:  # keep the rows up to the checkpoint's step
+                with open(path, newline="") as f:
+                    rows = f.readlines()[:resume.step + 1]
+                xdmf.replace_whole(path, "".join(rows).encode())
+            self._history_file = open(path, "a" if resume is not None else "w", newline="")
             self._history = csv.writer(self._history_file)
-            self._history.writerow(HISTORY_COLUMNS + self._control_columns()
-                                   + self._contact_columns())
+            if resume is None:
+                self._history.writerow(history_columns(self.problem))
             self._history_file.flush()
 
         self._collective(start)
@@ -123,62 +179,39 @@ class ResultsWriter:
         self._pending = None      # (step, information, fields) of the last unwritten step
         if scene.output.fields:
             self._order = xdmf.GlobalOrder(msh)
-            if self.rank0:
-                self.series = xdmf.TimeSeriesFile(self.out_dir / "fields.xdmf",
-                                                  self._order.points, self._order.cells,
-                                                  self._order.cell_type)
+            every = scene.output.every
+
+            def series() -> None:
+                # Continued: the steps an uninterrupted run would have written by now.
+                keep = None if resume is None else (
+                    lambda n: n <= resume.step and n % every == 0)
+                try:
+                    self.series = xdmf.TimeSeriesFile(self.out_dir / "fields.xdmf",
+                                                      self._order.points, self._order.cells,
+                                                      self._order.cell_type, keep)
+                except ValueError as err:  # a series that is not this run's
+                    raise OSError(errno.EINVAL, f"cannot continue it: {err}",
+                                  str(self.out_dir / "fields.xdmf")) from err
+
+            self._collective(series)
             self._u_out = None
             if scene.model.degree > 1:  # the nodes carry degree-1 data only
                 self._u_out = fem.Function(compat.vector_space(msh, 1), name="displacement")
-            initial = {"load_factor": 0.0, **({"control": 0.0} if scene.control else {})}
-            self._pending = (0, initial, self._frame())
-            self._write_pending()
-
-    def _contacts(self) -> list[tuple[str, object]]:
-        """``(prefix, contact)`` of the rigid-obstacle pairs and of the two-body pairs."""
-        p = self.problem
-        return [(prefix, c) for prefix, c in (("contact", p.contact), ("interface", p.pairing))
-                if c is not None]
-
-    def _sum_columns(self) -> list[str]:
-        """The summed contact force columns the scene has (none without contact).
-
-        ``contact_force`` and ``tangential_force`` sum over the rigid-obstacle pairs,
-        ``interface_force`` and ``interface_tangential_force`` over the pairs between two
-        bodies (their slave sides). In the order of :meth:`_contact_values`.
-        """
-        columns = []
-        for prefix, c in self._contacts():
-            columns.append(f"{prefix}_force")
-            if c.friction.active:
-                columns.append("tangential_force" if prefix == "contact"
-                               else f"{prefix}_tangential_force")
-        return columns
-
-    def _control_columns(self) -> list[str]:
-        """The ``control`` column of a scene under indirect control (none without)."""
-        return ["control"] if self.problem.scene.control is not None else []
-
-    def _pair_columns(self) -> list[tuple[str, int, bool]]:
-        """``(column, [[contact]] index, tangential)`` of the per-pair force columns:
-        ``contact<i>_force`` for every entry, ``contact<i>_tangential_force`` for those
-        with friction."""
-        columns = []
-        for i, spec in enumerate(self.problem.scene.contacts):
-            columns.append((f"contact{i}_force", i, False))
-            if spec.friction > 0:
-                columns.append((f"contact{i}_tangential_force", i, True))
-        return columns
-
-    def _contact_columns(self) -> list[str]:
-        """Extra history columns of a scene with contact (none without)."""
-        return self._sum_columns() + [name for name, _, _ in self._pair_columns()]
+            if resume is None:
+                initial = {"load_factor": 0.0, **({"control": 0.0} if scene.control else {})}
+                self._pending = (0, initial, self._frame())
+                self._write_pending()
+            else:
+                self.steps_written = self.comm.bcast(
+                    len(self.series.steps) if self.rank0 else None, root=0)
+                if resume.step % every:  # the last state is due at the end of the run
+                    self._pending = (resume.step, self._information(resume), self._frame())
 
     def _contact_values(self) -> list[float]:
         """The contact force columns of the current state (collective): each pair's force
         is assembled once, and the sums are those of the pairs (as ``force()`` sums them)."""
         sums, normal, tangential = [], {}, {}
-        for _, c in self._contacts():
+        for _, c in _contacts(self.problem):
             forces = c.pair_forces()
             sums.append(sum(forces.values()))
             normal.update(forces)
@@ -188,7 +221,7 @@ class ResultsWriter:
                 tangential.update(forces)
         # A friction that starts later (friction_from) is still 0 before it.
         pairs = [tangential.get(i, 0.0) if along else normal[i]
-                 for _, i, along in self._pair_columns()]
+                 for _, i, along in _pair_columns(self.problem)]
         return sums + pairs
 
     def cell_average(self, values: np.ndarray) -> np.ndarray:
@@ -215,7 +248,7 @@ class ResultsWriter:
 
         def row() -> None:
             self._history.writerow([getattr(record, c) for c in HISTORY_COLUMNS]
-                                   + [record.control] * len(self._control_columns())
+                                   + [record.control] * len(_control_columns(self.problem))
                                    + contact_values)
             self._history_file.flush()
 
@@ -224,12 +257,16 @@ class ResultsWriter:
             return
         # Every step's fields are gathered, also between the ``output.every``-th ones: the
         # last converged state is then on hand for finish(), whatever the run's end.
+        self._pending = (record.step, self._information(record), self._frame())
+        if record.step % self.problem.scene.output.every == 0:
+            self._write_pending()
+
+    def _information(self, record: StepRecord) -> dict[str, float]:
+        """The numbers a step's grid carries in ``fields.xdmf``."""
         information = {"load_factor": record.load_factor}
         if self.problem.scene.control is not None:
             information["control"] = record.control
-        self._pending = (record.step, information, self._frame())
-        if record.step % self.problem.scene.output.every == 0:
-            self._write_pending()
+        return information
 
     def _frame(self) -> list[tuple[str, str, np.ndarray]] | None:
         """``(name, center, values)`` of every field of the current state, in file order on
@@ -246,7 +283,7 @@ class ResultsWriter:
         for name, values in point_fields(self.problem).items():
             means = self.cell_average(values)[:self._num_cells]
             fields.append((name, "Cell", order.gather_cells(means)))
-        for _, c in self._contacts():
+        for _, c in _contacts(self.problem):
             functions = c.output_fields() + (c.friction.output_fields()
                                              if c.friction.active else [])
             for f in functions:
@@ -272,7 +309,7 @@ class ResultsWriter:
 
         forces = [abs(r.force) for r in result.history]
         contact = {}
-        for prefix, c in self._contacts():
+        for prefix, c in _contacts(self.problem):
             contact[f"{prefix}_force"] = c.force()
             contact[f"{prefix}_width"] = c.width()
             if c.friction.active:
@@ -419,7 +456,7 @@ class ResultsWriter:
         ``status``: 1 stick where the pressure is positive).
         """
         tables = []
-        for prefix, c in self._contacts():
+        for prefix, c in _contacts(self.problem):
             nodes = c.friction.nodal() if c.friction.active else c.nodal()
             n = len(nodes["x"])
             columns = {"interface": np.full(n, float(prefix == "interface")),

@@ -506,6 +506,37 @@ class DamageProblem:
         if self.monolithic:
             self.regularisation.field.x.array[:] = self._e_committed
 
+    def exchange_state(self, store) -> None:
+        """Hand the committed state (after :meth:`commit_history`; u is the stepper's) to a
+        :class:`~contactdamage.checkpoint.StateWriter`, or take it up from a
+        :class:`~contactdamage.checkpoint.StateReader` (u already set)."""
+        for name in ("kappa", "D", "D_t", "D_c"):
+            store.points(name, getattr(self.committed, name))
+        store.points("eps_eq", self.eps_eq)
+        if self.regularisation is not None:
+            store.points("nonlocal_strain", self.nonlocal_strain.x.array)
+            field = getattr(self.regularisation, "field", None)
+            if field is not None:  # the gradient smoother's field: the next solve's guess
+                store.function("regularisation_field", field)
+        if self.newton:
+            for name, values in self.cycling.history().items():
+                store.points(f"cycling_{name}", values)
+        for name, c in (("contact", self.contact), ("pairing", self.pairing)):
+            if c is not None:
+                c.friction.exchange_state(store, f"{name}_")
+        if not store.reading:
+            return
+        # What follows from the committed state, as commit_history leaves it.
+        self.trial = self.committed.copy()
+        self.D.x.array[:] = self.committed.D
+        if self.dissipation_control:
+            self.D_committed.x.array[:] = self.committed.D
+        if self.monolithic:
+            self._e_committed = self.regularisation.field.x.array.copy()
+        if self.pairing is not None:
+            self.pairing.transfer(compat.petsc_vec(self.u))
+        self.sync_coefficients()
+
     # --- measurements -----------------------------------------------------------------------
 
     def reaction(self) -> float:

@@ -9,18 +9,19 @@ from __future__ import annotations
 
 import fcntl
 import os
+import shutil
 from pathlib import Path
 
 from mpi4py import MPI
 
 from contactdamage.scene import SceneError
 
+CHECKPOINTS = "checkpoint"  # a folder: contactdamage.checkpoint
 # Every file a run writes, in the order an earlier run's are removed: the summary first, so
 # that a run stopped while clearing never leaves an old summary next to new fields.
-OUTPUTS = ("summary.json", ".summary.json.partial", "fields.xdmf", "fields.xdmf.tmp", "fields.h5",
-           "history.csv",
-           "scene.toml", "contact_nodes.csv", "profile.csv", "force_displacement.png",
-           "damage.png")
+OUTPUTS = ("summary.json", ".summary.json.partial", CHECKPOINTS, "fields.xdmf",
+           "fields.xdmf.tmp", "fields.h5", "history.csv", "scene.toml", "contact_nodes.csv",
+           "profile.csv", "force_displacement.png", "damage.png")
 # Held (flock) by rank 0 for the whole run; holds that rank's pid. Never removed: unlinking
 # a lock file lets two runs lock two different files of the same name.
 LOCK_NAME = ".contactdamage.lock"
@@ -52,9 +53,10 @@ class ResultsFolder:
         _raise_on_every_rank(comm, error)
         return cls(path, comm, fd)
 
-    def prepare(self) -> None:
+    def prepare(self, clear: bool = True) -> None:
         """Create the folder, lock it if :meth:`claim` could not (it did not exist), and
-        remove an earlier run's outputs, ``summary.json`` first (collective).
+        remove an earlier run's outputs, ``summary.json`` first (collective). A run that
+        continues from a checkpoint (``clear=False``) removes only the ended run's summary.
 
         Raises:
             SceneError: (key ``--out``, on every rank) as :meth:`claim`, or an earlier
@@ -66,7 +68,7 @@ class ResultsFolder:
             if error is None and self._lock_fd is None:
                 self._lock_fd, error = _check(self.path)
             if error is None:
-                error = _remove_outputs(self.path)
+                error = _remove_outputs(self.path, OUTPUTS if clear else OUTPUTS[:2])
         _raise_on_every_rank(self.comm, error)
 
     def release(self) -> None:
@@ -125,11 +127,16 @@ def _create(path: Path) -> str | None:
     return None
 
 
-def _remove_outputs(path: Path) -> str | None:
-    """Rank 0: remove the files of :data:`OUTPUTS` (only those); the error or None."""
-    for name in OUTPUTS:
+def _remove_outputs(path: Path, names: tuple[str, ...]) -> str | None:
+    """Rank 0: remove the files ``names`` (of :data:`OUTPUTS`, only those), and with all of
+    them the checkpoints; the error or None."""
+    for name in names:
+        target = path / name
         try:
-            (path / name).unlink(missing_ok=True)
+            if name == CHECKPOINTS and target.is_dir() and not target.is_symlink():
+                shutil.rmtree(target)
+            else:
+                target.unlink(missing_ok=True)
         except OSError as err:
             return f"cannot remove the earlier run's {path / name} ({err.strerror})"
     return None

@@ -12,13 +12,14 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from contactdamage import checkpoint
 from contactdamage.geometry import build_mesh
-from contactdamage.output import ResultsWriter
+from contactdamage.output import ResultsWriter, history_columns
 from contactdamage.problem import DamageProblem
 from contactdamage.results_folder import ResultsFolder
 from contactdamage.rigid_modes import check_problem
-from contactdamage.scene import Scene, SceneError
-from contactdamage.solver import RunResult, StepRecord, run_load_steps
+from contactdamage.scene import Scene, SceneError, load_scene
+from contactdamage.stepping import RunResult, Stepper, StepRecord
 
 
 class Interrupted(Exception):
@@ -127,9 +128,38 @@ def check_scene(scene: Scene, comm: MPI.Comm = MPI.COMM_WORLD) -> None:
             problem.destroy()
 
 
+# What a continued run may change: its budgets, not the physics or the path it continues.
+RESTART_KEYS = ("solver.max_steps", "solver.max_wall_time")
+
+
+def restart_scene(folder: str | Path, overrides: list[str] | None = None) -> Scene:
+    """The scene of the run whose results are in ``folder`` (its ``scene.toml``), to continue
+    it with :func:`run_scene` (``restart=True``).
+
+    Args:
+        folder: The results folder of the run.
+        overrides: ``KEY=VALUE`` strings for the keys of :data:`RESTART_KEYS` only.
+
+    Raises:
+        SceneError: (key ``--set``) another key is overridden, or (``--restart``) the folder
+            holds no run.
+    """
+    for item in overrides or []:
+        key = item.partition("=")[0].strip()
+        if key not in RESTART_KEYS:
+            raise SceneError("--set", f"{key}: a continued run can change only "
+                             f"{' and '.join(RESTART_KEYS)} (the rest is the run it continues)")
+    path = Path(folder) / "scene.toml"
+    if not path.is_file():
+        raise SceneError("--restart", f"{folder} holds no scene.toml: not the results folder "
+                         "of a run")
+    return load_scene(str(path), overrides)
+
+
 def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
               quiet: bool = False, stop: StopSignals | None = None,
-              on_step: Callable[[StepRecord], None] | None = None) -> dict:
+              on_step: Callable[[StepRecord], None] | None = None,
+              restart: bool = False) -> dict:
     """Mesh, solve and write a scene.
 
     Args:
@@ -140,6 +170,10 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         quiet: No progress lines.
         stop: Signals that end the run after the current step (None: not checked).
         on_step: Called with each converged step's record once it is written.
+        restart: Continue the run of ``out_dir`` from its last checkpoint
+            (:mod:`contactdamage.checkpoint`; ``scene`` is the one it ran, see
+            :func:`restart_scene`): its files are kept up to that step and the run goes on
+            as if it had never stopped.
 
     Returns:
         The summary (also written as ``summary.json``).
@@ -151,12 +185,12 @@ def run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm = MPI.COMM_WORLD,
         Interrupted: ``stop`` got a signal; the summary says so and is on disk.
     """
     with quiet_jit():
-        return _run_scene(scene, out_dir, comm, quiet, stop, on_step)
+        return _run_scene(scene, out_dir, comm, quiet, stop, on_step, restart)
 
 
 def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
-               stop: StopSignals | None, callback: Callable[[StepRecord], None] | None) -> dict:
-    start = time.perf_counter()
+               stop: StopSignals | None, callback: Callable[[StepRecord], None] | None,
+               restart: bool) -> dict:
 
     def log(line: str) -> None:
         if comm.rank == 0 and not quiet:
@@ -167,23 +201,35 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
         if stop is not None:
             stop.rearm()
         problem = DamageProblem(scene, mesh_data)
+        saved = None
         try:
             check_problem(problem)  # a scene held by nothing: MUMPS would solve it quietly
-            folder.prepare()  # the scene fits its mesh: now clear the folder
+            if restart:
+                saved = checkpoint.read(out_dir, problem.mesh, problem.nq,
+                                        history_columns(problem))
+            folder.prepare(clear=not restart)  # the scene fits its mesh: now clear the folder
         except SceneError:
             problem.destroy()
             raise
+        stepper = Stepper(problem, log)
+        if saved is not None:
+            stepper.exchange_state(saved.state, saved.history)
+            saved.state.close()
         log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
-            f"results in {out_dir}")
-        writer = ResultsWriter(out_dir, problem)
-        records: list[StepRecord] = []  # the steps done, should the solver not return
+            f"results in {out_dir}" + (f", continued from step {saved.step}" if saved else ""))
+        records = stepper.history  # the steps done, should the solver not return
+        writer = ResultsWriter(out_dir, problem, records[-1] if saved and records else None)
+        start = time.perf_counter() - stepper.elapsed
         if stop is not None:  # under mpirun, SIGKILL follows SIGTERM within a second
             stop.on_signal = lambda signum: writer.provisional_summary(
                 records, str(Interrupted(signum, len(records))), time.perf_counter() - start)
 
         def on_step(record: StepRecord) -> None:
-            records.append(record)
             writer.write_step(record)
+            if scene.output.checkpoint:
+                state = checkpoint.StateWriter(problem.mesh, problem.nq)
+                stepper.exchange_state(state)
+                checkpoint.write(out_dir, record.step, state)
             if callback is not None:
                 callback(record)
             if stop is not None:  # after the write: step N is complete on disk
@@ -192,9 +238,9 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
         result = interrupted = None
         try:
             if stop is not None:
-                stop.check(comm, 0)  # a signal while meshing
+                stop.check(comm, len(records))  # a signal while meshing
             attempt = None if stop is None else (lambda: stop.check(comm, len(records)))
-            result = run_load_steps(problem, on_step, log, attempt)
+            result = stepper.run(on_step, attempt)
         except Interrupted as err:
             interrupted = err
             result = RunResult(converged=False, reason=str(err), history=records,
@@ -204,6 +250,7 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
                 result = RunResult(converged=False, reason="interrupted by an error",
                                    history=records)
             summary = writer.finish(result, time.perf_counter() - start)
+            stepper.destroy()
             problem.destroy()
     log(f"{'converged' if summary['converged'] else 'NOT converged'}: {summary['reason']}; "
         f"D_max {summary['D_max']:.4f}, peak force {summary['peak_force']:.5e} N, "

@@ -240,6 +240,7 @@ class Output:
     profile: tuple[float, ...] = ()
     profile_points: int = 201
     force: str = "load"
+    checkpoint: bool = True
 
 
 @dataclass(frozen=True)

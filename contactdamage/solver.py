@@ -1,21 +1,18 @@
-"""Solving a scene: SNES for the displacement, the staggered damage loop, load-step control.
+"""Solving one step: SNES for the displacement, the staggered damage loop, the monolithic
+Newton, dissipation and indirect control.
 
 Per load step the displacement is solved by PETSc SNES with the damage frozen, then the
 Mazars law updates the damage from the committed history and the new strains; the two
-alternate until the damage change and the equilibrium residual are below tolerance, and
-only then is the history committed. With ``solver.scheme = "newton"`` (local model) the
-damage instead follows u inside the residual and the Jacobian carries the consistent
-damage tangent, so each step is one SNES solve. A step that fails is cut in half and
-retried; after ``max_step_cuts`` successive cuts the run stops and says why.
+alternate until the damage change and the equilibrium residual are below tolerance
+(:func:`staggered_step`). With ``solver.scheme = "newton"`` the damage instead follows u
+inside the residual and the Jacobian carries the consistent damage tangent, so each step
+is one SNES solve. A step that fails raises :class:`StepFailure`; the stepper
+(:mod:`contactdamage.stepping`) cuts it, hands it to another control, or stops the run.
 """
-
 from __future__ import annotations
 
-import collections
 import math
-import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,7 +23,6 @@ from petsc4py import PETSc
 import dolfinx.fem.petsc as fem_petsc
 
 from contactdamage import compat, linear, rigid_modes
-from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
 
 
@@ -46,14 +42,6 @@ def _set_from_options(snes: PETSc.SNES | PETSc.KSP, prefix: str, defaults: dict)
         opts.delValue(prefix + key)
 
 
-# Repeated cuts may not shrink a step below this fraction of its nominal size: past it the
-# run stops (a step that changes nothing would otherwise "converge" without iterating and
-# the stepping go round in circles at a snap-back).
-MIN_INCREMENT = 1e-9
-# A load-controlled run that stops once its displacement per load factor has grown this many
-# times over its initial (elastic) value is at a limit point of the load.
-LIMIT_SOFTENING = 20.0
-
 # A Newton update below this fraction of the solution is round-off: the iterate cannot get
 # closer, whatever its residual says (see NewtonTest).
 ROUND_OFF_STEP = 1e-12
@@ -62,13 +50,6 @@ ROUND_OFF_STEP = 1e-12
 # The staggered loop has stalled when this many sweeps in a row bring no halving of the
 # best damage change before them (DamageFixedPoint.stalled).
 STALL_WINDOW = 40
-
-# A load step that dissipates more than this fraction of the energy stored at its start
-# has jumped across a snap-back (run_load_steps hands over to dissipation control, at
-# ARC_FRACTION of the stored energy a step). The homogeneous block's first damaging step
-# dissipates 0.12 of it; the weak-band bar's jump twelve times it.
-JUMP_FRACTION = 0.5
-ARC_FRACTION = 0.02
 
 # How closely a dissipation-controlled step meets its dissipation: the constraint only
 # parametrises the path, and near the kinks of D = max(D_n, ...) Newton meets it slowly.
@@ -86,13 +67,6 @@ BACKTRACKS = 4
 HOLD_SWEEPS = 20
 HOLD_TOLERANCE = 1e-3
 
-# A run creeps, and stops, when its last CREEP_WINDOW converged steps together made less
-# than CREEP_FRACTION of one nominal step (Progress): 429 steps at 4e-6 of the load had
-# taken 6.5 minutes to go nowhere (docs/stability.md).
-CREEP_WINDOW = 50
-CREEP_FRACTION = 0.05
-
-
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
 
@@ -107,42 +81,6 @@ class NothingToDissipate(StepFailure):
 
 class Overshoot(StepFailure):
     """A dissipation-controlled step went past load factor 1: load control finishes."""
-
-
-@dataclass
-class StepRecord:
-    """One converged load step, as written to ``history.csv``."""
-
-    step: int
-    load_factor: float
-    displacement: float
-    force: float
-    staggered_iterations: int
-    snes_iterations: int
-    D_max: float
-    wall_time_s: float
-    control: float = math.nan  # the control quantity (a history column with [control] only)
-    # Energies (J, J/m in 2D; contactdamage.energy): the work of the loads, supports and
-    # moving obstacles, the bulk's and the contact springs' stored energy, the dissipation.
-    external_work: float = math.nan
-    stored_energy: float = math.nan
-    contact_energy: float = math.nan
-    damage_dissipation: float = math.nan
-    friction_dissipation: float = math.nan
-    energy_error: float = math.nan  # |W - Psi - Psi_c - Phi_d - Phi_f| / |W|
-    held_points: int = 0  # points held at a kink of the damage law (mazars.CyclingPoints)
-    held_gap: float = 0.0  # the largest gap between a held damage and its law
-
-
-@dataclass
-class RunResult:
-    """How a run ended."""
-
-    converged: bool
-    reason: str
-    history: list[StepRecord] = field(default_factory=list)
-    cuts: int = 0
-    linear: linear.SolveCounts = field(default_factory=linear.SolveCounts)
 
 
 _REASONS = {-1: "the residual could not be evaluated", -2: "too many residual evaluations",
@@ -1180,7 +1118,7 @@ def staggered_step(problem: DamageProblem,
     return iterations, snes_total
 
 
-def _hold_sweeps(problem: DamageProblem):
+def hold_sweeps(problem: DamageProblem):
     """Yield while a step's solution holds points at a kink away from their damage law
     (more than :data:`HOLD_TOLERANCE`), after moving their held damage to it: the caller
     solves the step again at each yield.
@@ -1199,446 +1137,3 @@ def _hold_sweeps(problem: DamageProblem):
     if count and gap > HOLD_TOLERANCE:
         raise StepFailure(f"{count} points held at a kink of the damage law were still "
                           f"{gap:.1e} from their law after {HOLD_SWEEPS} solves")
-
-
-def _limit_point_hint(history: list[StepRecord]) -> str:
-    """A hint for a load-controlled run that stops where its response softens without bound
-    (a limit point: beyond the peak of a prescribed load there is no equilibrium)."""
-    if len(history) < 3:
-        return ""
-    first, before, last = history[0], history[-2], history[-1]
-    dlam = last.load_factor - before.load_factor
-    if first.load_factor <= 0 or dlam <= 0:
-        return ""
-    initial = abs(first.displacement / first.load_factor)
-    now = abs((last.displacement - before.displacement) / dlam)
-    if initial == 0 or now < LIMIT_SOFTENING * initial:
-        return ""
-    return (f"; the displacement per load factor had grown to {now / initial:.0f} times its "
-            f"initial value: the load is at its limit point near load factor "
-            f"{last.load_factor:.5g}, past which a prescribed load has no equilibrium "
-            "(solver.scheme = \"newton\" follows the path past it under dissipation control; "
-            "docs/solver.md)")
-
-
-def _snap_back_hint(history: list[StepRecord]) -> str:
-    """A hint for a failure past the peak load, where a snap-back is the likely cause."""
-    forces = [abs(r.force) for r in history]
-    # Past the peak: the force fell over the last two steps, by more than rounding.
-    if len(forces) < 3 or not forces[-1] < forces[-2] < forces[-3] \
-            or forces[-1] >= 0.995 * max(forces):
-        return ""
-    return (f"; the force had fallen to {100 * forces[-1] / max(forces):.0f} % of its peak, "
-            "so this is likely a snap-back, which displacement control cannot follow "
-            "(indirect control, a [control] section, can; docs/solver.md)")
-
-
-def _stop_hint(history: list[StepRecord]) -> str:
-    """What a load-controlled run's stop looks like: a snap-back past the peak, or a limit
-    point at it ("" when neither)."""
-    return _snap_back_hint(history) or _limit_point_hint(history)
-
-
-def _count_cuts(err: Exception, total_cuts: int) -> None:
-    """Tell an exception that ends a run early (a signal) how many steps were cut, for its
-    summary; exceptions without a ``step_cuts`` attribute are left alone."""
-    if hasattr(err, "step_cuts"):
-        err.step_cuts = total_cuts
-
-
-def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) -> str:
-    """Why a failed step is not cut again ("" to cut it): too many cuts in a row, or the
-    halved step (``size`` is its current fraction of the nominal step) would fall below
-    :data:`MIN_INCREMENT`."""
-    if size / 2 < MIN_INCREMENT:
-        return (f"with the increment cut below {MIN_INCREMENT:.0e} of its nominal size "
-                f"({total_cuts} cuts in all)")
-    if cuts_in_a_row > max_cuts:
-        return f"after {max_cuts} cuts"
-    return ""
-
-
-def _record(problem: DamageProblem, step: int, lam: float, iterations: int, snes_its: int,
-            start: float, balance: EnergyBalance, control: float = math.nan) -> StepRecord:
-    """The history row of a converged, committed step (collective)."""
-    disp, force = problem.load_point()
-    d_max = problem.comm.allreduce(float(np.max(problem.committed.D, initial=0.0)), op=MPI.MAX)
-    e = balance.record()
-    held, denied = problem.held_points()
-    return StepRecord(step, lam, disp, force, iterations, snes_its, d_max,
-                      time.perf_counter() - start, control, e.external_work, e.stored_energy,
-                      e.contact_energy, e.damage_dissipation, e.friction_dissipation, e.error,
-                      held, denied)
-
-
-def _restore(problem: DamageProblem, u_prev: PETSc.Vec) -> None:
-    """Back to the last converged step after a failed one: history, u, and what the contact
-    forms see (u_m = P u, D_cell)."""
-    problem.restore_history()
-    u_vec = compat.petsc_vec(problem.u)
-    u_prev.copy(u_vec)
-    compat.scatter_forward(problem.u)
-    if problem.pairing is not None:
-        problem.pairing.transfer(u_vec)
-    problem.sync_coefficients()
-
-
-class Progress:
-    """How far the last steps took a run, each relative to its nominal step: tells a run
-    that creeps (converged steps that stay cut to a sliver of their size) from one that
-    moves.
-
-    A load step's size is its load increment over ``1 / loading.steps``; a
-    dissipation-controlled step's, its dissipation over the one a step was given when
-    dissipation control began.
-    """
-
-    def __init__(self, window: int = CREEP_WINDOW):
-        self.sizes: collections.deque[float] = collections.deque(maxlen=window)
-
-    def add(self, size: float) -> None:
-        self.sizes.append(abs(size))
-
-    def creeping(self) -> str:
-        """Why the run must stop ("" to go on): its last steps together made less than
-        :data:`CREEP_FRACTION` of one nominal step."""
-        window = self.sizes.maxlen
-        if len(self.sizes) < window or sum(self.sizes) >= CREEP_FRACTION:
-            return ""
-        return (f"no progress: the last {window} steps together made {sum(self.sizes):.2g} of "
-                f"one nominal step (each cut to {max(self.sizes):.1e} of it or less)")
-
-
-def _check_step_size(balance: EnergyBalance, s) -> None:
-    """Raise :class:`CoarseStep` if the step just solved is too coarse for
-    ``solver.energy_tolerance`` (nothing to check when it is 0). Collective."""
-    if s.energy_tolerance > 0:
-        coarse = balance.step_too_coarse(s.energy_tolerance)
-        if coarse:
-            raise CoarseStep(coarse)
-
-
-def _budget_spent(s, steps: int, start: float) -> str:
-    """Why the run must stop now ("" to go on): the step budget or the wall-time limit."""
-    if steps >= s.max_steps:
-        return f"the step budget (solver.max_steps = {s.max_steps}) is spent"
-    elapsed = time.perf_counter() - start
-    if s.max_wall_time > 0 and elapsed > s.max_wall_time:
-        return f"the wall-time limit (solver.max_wall_time = {s.max_wall_time:g} s) is reached"
-    return ""
-
-
-def run_load_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
-                   log: Callable[[str], None] = print,
-                   attempt: Callable[[], None] | None = None) -> RunResult:
-    """Drive the load factor from 0 to 1 with adaptive steps.
-
-    With a Newton scheme and ``solver.path = "auto"``, a load step that fails once damage
-    has begun hands over to dissipation control (:class:`DissipationControl`): each step
-    then dissipates a prescribed energy and the load factor follows, falling where the
-    path snaps back, until it reaches 1 again; load control takes over again for a step
-    whenever the load factor has risen twice in a row.
-
-    Args:
-        problem: The problem to solve.
-        on_step: Called after each converged step (output is written there).
-        log: Where progress lines go (rank 0 only).
-        attempt: Called (collectively) before every attempt at a step, converged or cut;
-            it may raise to end the run there (a signal: a failing step can take minutes
-            of cuts, longer than a batch system waits after its SIGTERM).
-
-    Returns:
-        How the run ended; every converged step has been passed to ``on_step``.
-    """
-    if problem.scene.control is not None:
-        return run_controlled_steps(problem, on_step, log, attempt)
-    s = problem.scene.solver
-    solver = MonolithicSolver(problem) if problem.monolithic else DisplacementSolver(problem)
-    fixed_point = None if problem.newton else DamageFixedPoint(problem, solver)
-    arc = DissipationControl(problem, solver) if problem.dissipation_control else None
-    balance = EnergyBalance(problem)
-    u_vec = compat.petsc_vec(problem.u)
-    u_prev = u_vec.copy()        # converged displacement of the last step
-    increment = u_vec.copy()     # its increment, the predictor of the next step
-    increment.zeroEntries()
-    nominal = 1.0 / problem.scene.loading.steps
-    dlam, lam, lam_increment = nominal, 0.0, 0.0
-    stages = problem.load_stages()
-    cuts_in_a_row, total_cuts, step = 0, 0, 0
-    dissipated, dtau, dtau_increment, rising = 0.0, 0.0, 0.0, 0  # dissipation control
-    dtau_nominal = 0.0  # the dissipation a step was given when dissipation control began
-    stored = 0.0  # elastic energy of the last converged step
-    followed = False  # the last step was dissipation-controlled
-    elastic_at = -1.0  # where dissipation control last found nothing to dissipate
-    elastic_cuts = 0  # the load-step cuts in a row when it did
-    result = RunResult(converged=True, reason="reached load factor 1")
-    progress = Progress()
-    start = time.perf_counter()
-    try:
-        while lam < 1.0 - 1e-12:
-            if attempt is not None:
-                attempt()
-            creeping = progress.creeping()
-            spent = _budget_spent(s, step, start) or creeping
-            if spent:
-                result.converged = False
-                result.reason = f"stopped at load factor {lam:.6g}: {spent}"
-                if creeping:
-                    result.reason += (_snap_back_hint(result.history) if problem.newton else
-                                      "; the staggered loop cannot settle this stretch of the "
-                                      "path (solver.scheme = \"newton\" solves u and damage "
-                                      "together)")
-                break
-            controlled = dtau > 0  # dissipation control
-            u_prev.copy(u_vec)
-            if controlled:
-                # Extrapolate a dissipation-controlled step only; the first one starts from
-                # the converged state and lets the constraint find the load factor.
-                ratio = min(dtau / dtau_increment, 2.0) if followed else 0.0
-                target = lam + ratio * lam_increment
-            else:
-                target = min([1.0, lam + dlam] + [x for x in stages if x > lam + 1e-12])
-                ratio = (target - lam) / lam_increment if lam_increment else 0.0
-            problem.set_load(target)
-            # Predictor: the previous increment, scaled to this step's size, unless a new
-            # stage of the load program starts here.
-            new_stage = any(abs(lam - x) <= 1e-12 for x in stages)
-            if ratio > 0 and not new_stage:
-                u_vec.axpy(ratio, increment)
-            compat.scatter_forward(problem.u)
-            if problem.contact is not None:  # friction: an obstacle starting to move
-                problem.contact.friction.predict(lam, target)
-            problem.begin_step()
-            try:
-                if controlled:
-                    # An elastic stretch is called once at a load factor: back there (a
-                    # load step failed or jumped since) the constraint has the last word.
-                    arc.max_load_change = math.inf if elastic_at == lam else nominal
-                    target, snes_its = arc.solve(target, dtau)
-                    for _ in _hold_sweeps(problem):
-                        target, its = arc.solve(target, dtau)
-                        snes_its += its
-                    iterations = 1
-                    if target > 1.0:  # past the end: finish the last stretch under load control
-                        raise Overshoot("the dissipation-controlled step overshot load factor 1")
-                else:
-                    iterations, snes_its = staggered_step(problem, solver, fixed_point)
-                    for _ in _hold_sweeps(problem):
-                        more, its = staggered_step(problem, solver, fixed_point)
-                        iterations += more
-                        snes_its += its
-                _check_step_size(balance, s)
-            except StepFailure as failure:
-                _restore(problem, u_prev)
-                problem.set_load(lam)
-                if isinstance(failure, Overshoot):
-                    dtau, dlam = 0.0, 1.0 - lam
-                    log("  dissipation control overshot the end: load control for the last step")
-                    continue
-                if isinstance(failure, NothingToDissipate):
-                    if elastic_at != lam:
-                        dlam = nominal
-                    dtau, elastic_at, elastic_cuts = 0.0, lam, cuts_in_a_row
-                    log(f"  {failure}: load control from here")
-                    continue
-                if (not controlled and arc is not None and not isinstance(failure, CoarseStep)
-                        and (elastic_at != lam or cuts_in_a_row > elastic_cuts)
-                        and problem.largest(problem.committed.D) > 1e-9):
-                    # The peak, or a snap-back: let the dissipation drive the step instead.
-                    dtau = dtau_nominal = max(0.5 * dtau_increment, 1e-3 * dissipated, 1e-12)
-                    log(f"  {failure}; dissipation control from here, {dtau:.4g} J/m a step")
-                    continue
-                cuts_in_a_row += 1
-                size = dtau / max(dtau_increment, dtau) if controlled else dlam / nominal
-                how = _give_up(size, cuts_in_a_row, total_cuts, s.max_step_cuts)
-                if how:
-                    result.converged = False
-                    result.reason = (f"{'dissipation-controlled' if controlled else 'load'} "
-                                     f"step from load factor {lam:.6g} failed {how}: {failure}"
-                                     f"{'' if controlled else _stop_hint(result.history)}")
-                    break
-                total_cuts += 1  # the cuts made, not the failure that ends the run
-                if controlled:
-                    dtau /= 2
-                    log(f"  cut: {failure}; retrying with dissipation {dtau:.4g} J/m")
-                else:
-                    dlam /= 2
-                    log(f"  cut: {failure}; retrying with load increment {dlam:.4g}")
-                continue
-            step_dissipation = problem.step_dissipation() if arc is not None else 0.0
-            if (not controlled and arc is not None and stored > 0
-                    and step_dissipation > JUMP_FRACTION * stored):
-                # The step released half the stored energy or more through damage:
-                # a jump across a snap-back to a far branch, not a step along the path.
-                _restore(problem, u_prev)
-                problem.set_load(lam)
-                dtau = dtau_nominal = ARC_FRACTION * stored
-                log(f"  the step to load factor {target:.6g} dissipated {step_dissipation:.4g} "
-                    f"J/m of the {stored:.4g} stored: dissipation control from here, "
-                    f"{dtau:.4g} J/m a step")
-                continue
-            problem.commit_history()
-            step += 1
-            u_vec.copy(increment)
-            increment.axpy(-1.0, u_prev)
-            u_vec.copy(u_prev)
-            lam_increment = target - lam
-            lam = target
-            cuts_in_a_row = 0
-            followed = controlled
-            dissipated += step_dissipation
-            dtau_increment = step_dissipation
-            progress.add(step_dissipation / dtau_nominal if controlled
-                         else lam_increment / nominal)
-            if controlled:
-                # Loading again, with little damage: the load factor takes over again.
-                rising = rising + 1 if lam_increment >= 0.5 * nominal else 0
-                if snes_its <= s.growth_iterations:
-                    dtau = min(2 * dtau, dtau_nominal)  # grows back after cuts only
-                if rising >= 2:
-                    dtau, dlam = 0.0, min(nominal, lam_increment)
-            elif iterations <= s.growth_iterations:
-                dlam = min(nominal, 2 * dlam)
-            record = _record(problem, step, lam, iterations, snes_its, start, balance)
-            stored = balance.stored
-            result.history.append(record)
-            log(f"step {step:4d}  load {lam:8.5f}  stag {iterations:3d}  snes {snes_its:3d}  "
-                f"D_max {record.D_max:.4f}  F {record.force:.5e} N  "
-                f"t {record.wall_time_s:7.2f} s{'  (dissipation control)' if controlled else ''}")
-            on_step(record)
-    except Exception as err:
-        _count_cuts(err, total_cuts)
-        raise
-    finally:
-        result.cuts = total_cuts
-        result.linear = linear.total(*solver.linear_contexts(),
-                                     *(arc.kept,) if arc is not None else ())
-        if fixed_point is not None:
-            fixed_point.destroy()
-        if arc is not None:
-            arc.destroy()
-        balance.destroy()
-        solver.destroy()
-        u_prev.destroy()
-        increment.destroy()
-    return result
-
-
-def run_controlled_steps(problem: DamageProblem, on_step: Callable[[StepRecord], None],
-                         log: Callable[[str], None] = print,
-                         attempt: Callable[[], None] | None = None) -> RunResult:
-    """Drive the control quantity from 0 to ``control.value`` with adaptive steps.
-
-    The counterpart of :func:`run_load_steps` under indirect displacement control: each
-    step raises the control target, and the load factor is solved for (it may fall past
-    the peak: a snap-back). The predictor scales the previous increment of ``u`` and of
-    the load factor to the new control increment; a failed step is cut as usual.
-
-    Returns:
-        How the run ended: the control reached its value, or the load factor fell below
-        ``control.min_load_fraction`` of its peak (converged, the specimen is broken), or
-        a step failed after the allowed cuts (not converged).
-    """
-    s = problem.scene.solver
-    ctl = problem.scene.control
-    solver = DisplacementSolver(problem)
-    controlled = ControlledSolver(problem, solver)
-    fixed_point = DamageFixedPoint(problem, controlled)
-    balance = EnergyBalance(problem)
-    u_vec = compat.petsc_vec(problem.u)
-    u_prev = u_vec.copy()
-    increment = u_vec.copy()
-    increment.zeroEntries()
-    incremental = ctl.kind == "strain_increment"  # the target is each step's increment
-    controlled.start_step()
-    sign = 1.0 if ctl.value > 0 else -1.0
-    final = abs(ctl.value)
-    nominal = final / ctl.steps
-    dc, c, c_increment = nominal, 0.0, 0.0   # control in the direction of its value
-    lam, lam_increment, lam_peak, force_peak = 0.0, 0.0, 0.0, 0.0
-    cuts_in_a_row, total_cuts, step = 0, 0, 0
-    result = RunResult(converged=True, reason=f"reached the control value {ctl.value:.6g}")
-    progress = Progress()
-    start = time.perf_counter()
-    try:
-        while c < final * (1 - 1e-12):
-            if attempt is not None:
-                attempt()
-            spent = _budget_spent(s, step, start) or progress.creeping()
-            if spent:
-                result.converged = False
-                result.reason = f"stopped at control {sign * c:.6g}: {spent}"
-                break
-            target = min(final, c + dc)
-            controlled.target = target - c if incremental else sign * target
-            u_prev.copy(u_vec)
-            ratio = (target - c) / c_increment if c_increment > 0 else 0.0
-            if ratio:  # predictor: u and lam follow the previous increment
-                u_vec.axpy(ratio, increment)
-                compat.scatter_forward(problem.u)
-            controlled.lam = lam + ratio * lam_increment
-            problem.set_load(controlled.lam)
-            if problem.contact is not None:
-                problem.contact.friction.predict(lam, controlled.lam)
-            try:
-                iterations, snes_its = staggered_step(problem, controlled, fixed_point)
-                _check_step_size(balance, s)
-            except StepFailure as failure:
-                _restore(problem, u_prev)
-                problem.set_load(lam)
-                cuts_in_a_row += 1
-                how = _give_up(dc / nominal, cuts_in_a_row, total_cuts, s.max_step_cuts)
-                if how:
-                    result.converged = False
-                    result.reason = f"control step to {sign * target:.6g} failed {how}: {failure}"
-                    break
-                total_cuts += 1  # the cuts made, not the failure that ends the run
-                dc /= 2
-                log(f"  cut: {failure}; retrying with control increment {dc:.4g}")
-                continue
-            problem.commit_history()
-            controlled.start_step()
-            step += 1
-            u_vec.copy(increment)
-            increment.axpy(-1.0, u_prev)
-            u_vec.copy(u_prev)
-            c_increment, c = target - c, target
-            progress.add(c_increment / nominal)
-            lam_increment, lam = controlled.lam - lam, controlled.lam
-            lam_peak = max(lam_peak, lam)
-            cuts_in_a_row = 0
-            if iterations <= s.growth_iterations:
-                dc = min(nominal, 2 * dc)
-            record = _record(problem, step, lam, iterations, snes_its, start, balance,
-                             sign * c if incremental else controlled.measure())
-            force = record.force
-            result.history.append(record)
-            log(f"step {step:4d}  control {record.control:.5e}  load {lam:8.5f}  "
-                f"stag {iterations:3d}  snes {snes_its:3d}  D_max {record.D_max:.4f}  "
-                f"F {force:.5e} N  t {record.wall_time_s:7.2f} s")
-            on_step(record)
-            force_peak = max(force_peak, abs(force))
-            # Broken: under displacement loading the force falls while the load factor may
-            # grow again with the residual stiffness; under pressure the two are the same.
-            for name, value, peak in (("load factor", lam, lam_peak),
-                                      ("force", abs(force), force_peak)):
-                if value < ctl.min_load_fraction * peak:  # a negative lam counts too
-                    result.reason = (f"the {name} fell below {100 * ctl.min_load_fraction:g} "
-                                     f"% of its peak ({value:.4g} of {peak:.4g}) at control "
-                                     f"{record.control:.6g}")
-                    break
-            else:
-                continue
-            break
-    except Exception as err:
-        _count_cuts(err, total_cuts)
-        raise
-    finally:
-        result.cuts = total_cuts
-        result.linear = linear.total(*solver.linear_contexts())
-        fixed_point.destroy()
-        balance.destroy()
-        solver.destroy()
-        u_prev.destroy()
-        increment.destroy()
-    return result

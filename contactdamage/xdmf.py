@@ -35,6 +35,7 @@ from __future__ import annotations
 import errno
 import os
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -161,17 +162,18 @@ class TimeSeriesFile:
     """
 
     def __init__(self, path: str | Path, points: np.ndarray, cells: np.ndarray,
-                 cell_type: str):
+                 cell_type: str, keep: Callable[[int], bool] | None = None):
         import h5py
 
         self.path = Path(path)
         self.h5_path = self.path.with_suffix(".h5")
         self._h5py = h5py
         self.num_nodes, self.num_cells = len(points), len(cells)
-        with h5py.File(self.h5_path, "w") as h5:
-            h5.create_dataset("Mesh/geometry", data=np.asarray(points, dtype=np.float64))
-            h5.create_dataset("Mesh/topology", data=np.asarray(cells, dtype=np.int64))
-            h5.create_group("Step")
+        if keep is None:
+            with h5py.File(self.h5_path, "w") as h5:
+                h5.create_dataset("Mesh/geometry", data=np.asarray(points, dtype=np.float64))
+                h5.create_dataset("Mesh/topology", data=np.asarray(cells, dtype=np.int64))
+                h5.create_group("Step")
         h5 = self.h5_path.name  # paths in the XML are relative to it
         geometry = "XY" if points.shape[1] == 2 else "XYZ"
         # Every step's grid names the same two datasets: the mesh is stored once.
@@ -186,9 +188,43 @@ class TimeSeriesFile:
             f'Precision="8" Format="HDF">{h5}:/Mesh/geometry</DataItem>\n'
             f'      </Geometry>\n')
         self.steps: list[int] = []
+        if keep is not None:
+            self._resume(points, keep)
+            return
         # Create the XML whole, then keep where its closing tags start: each step goes there.
-        _replace_whole(self.path, _HEAD + _TAIL)
+        replace_whole(self.path, _HEAD + _TAIL)
         self._tail_offset = len(_HEAD)
+
+    def _resume(self, points: np.ndarray, keep: Callable[[int], bool]) -> None:
+        """Take up an existing series (a run continued from a checkpoint): the steps that
+        ``keep`` refuses are taken out, first from the XML, then from the ``.h5``.
+
+        Raises:
+            ValueError: The files are not a series of this mesh, or a kept step's data is
+                missing.
+        """
+        repair(self.path)
+        data = self.path.read_bytes()
+        body = data[len(_HEAD):len(data) - len(_TAIL)]
+        grids = [g + _GRID_END for g in body.split(_GRID_END)[:-1]]
+        kept = []
+        with self._h5py.File(self.h5_path, "r") as f:
+            if f["Mesh/geometry"].shape != np.shape(points):
+                raise ValueError(f"{self.h5_path}: not the mesh of this scene")
+            for grid in grids:
+                step = int(grid.split(b'<Time Value="', 1)[1].split(b'"', 1)[0])
+                if keep(step):
+                    if f"Step/{step}" not in f:
+                        raise ValueError(f"{self.h5_path}: step {step} is missing")
+                    kept.append((step, grid))
+        self.steps = [step for step, _ in kept]
+        xml = _HEAD + b"".join(grid for _, grid in kept)
+        replace_whole(self.path, xml + _TAIL)
+        self._tail_offset = len(xml)
+        with self._h5py.File(self.h5_path, "a") as f:
+            for name in list(f["Step"]):
+                if int(name) not in self.steps:
+                    del f["Step"][name]
 
     def write_step(self, step: int, fields: list[tuple[str, str, np.ndarray]],
                    information: dict[str, float]) -> None:
@@ -286,11 +322,11 @@ def repair(path: str | Path) -> int:
         raise ValueError(f"{path}: not a fields.xdmf written by contactdamage")
     end = data.rfind(_GRID_END)
     keep = end + len(_GRID_END) if end >= len(_HEAD) else len(_HEAD)
-    _replace_whole(path, data[:keep] + _TAIL)
+    replace_whole(path, data[:keep] + _TAIL)
     return len(data) - keep
 
 
-def _replace_whole(path: Path, data: bytes) -> None:
+def replace_whole(path: Path, data: bytes) -> None:
     """Write ``path`` atomically (``<name>.tmp`` then a rename): a reader sees all or none."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_bytes(data)

@@ -22,7 +22,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--method", choices=("penalty", "nitsche"), help="contact method")
@@ -50,7 +50,7 @@ comm = MPI.COMM_WORLD
 start = time.perf_counter()
 problem = DamageProblem(scene, build_mesh(scene.geometry, comm))
 writer = ResultsWriter(args.out, problem)
-result = run_load_steps(problem, writer.write_step,
+result = run_steps(problem, writer.write_step,
                         log=lambda line: comm.rank == 0 and print(line, flush=True))
 writer.finish(result, time.perf_counter() - start)
 

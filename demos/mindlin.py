@@ -30,7 +30,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 from contactdamage.tables import markdown, write_csv
 
 
@@ -102,7 +102,7 @@ def main() -> None:
                   f"  a/a_Hertz {width / 2 / a:.4f}  c/a {stick / width:.4f}  "
                   f"c_fit/a_Hertz {c_fit / a:.4f}  formula {formula:.4f}", flush=True)
 
-    result = run_load_steps(problem, on_step, log=lambda line: None)
+    result = run_steps(problem, on_step, log=lambda line: None)
     if rank0:
         print(result.reason, f"({problem.num_dofs()} dofs)")
     if args.table and rank0:

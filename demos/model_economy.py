@@ -26,7 +26,7 @@ from contactdamage.economy import QUICK, VARIANTS, inventory
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import builtin_scenes, load_scene
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 COLUMNS = ["case", "regularisation", "displacement_dofs", "cells", "quadrature_points",
            "nonlocal_dofs", "nonlocal_nonzeros", "rigid_pairs", "two_body_pairs",
@@ -72,7 +72,7 @@ def measure(label: str, spec: str, overrides: list[str], comm) -> dict:
     problem = build(run_scene, comm)
     comm.barrier()
     start = time.perf_counter()
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     run_time = time.perf_counter() - start
     d_max = comm.allreduce(float(problem.committed.D.max(initial=0.0)), op=MPI.MAX)
     problem.destroy()

@@ -175,7 +175,7 @@ def test_cell_field_of_a_written_run_matches_the_problem(shared_tmp):
     writer; read it back from fields.xdmf/h5: the values sit at the right centroids, the areas
     sum to the block's, and the live-problem reader agrees."""
     from contactdamage.output import ResultsWriter
-    from contactdamage.solver import RunResult, StepRecord
+    from contactdamage.stepping import RunResult, StepRecord
 
     problem = _tiny_problem()
     live = al.cell_field(problem)

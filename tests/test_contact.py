@@ -23,7 +23,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene, resolved_table, scene_from_dict, to_toml
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 QUIET = ["output.fields=false", "output.plots=false"]
 
@@ -68,7 +68,7 @@ def _with(text, overrides):
 
 def solved(scene, comm=MPI.COMM_WORLD):
     problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     assert result.converged, result.reason
     return problem
 

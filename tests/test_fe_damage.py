@@ -19,7 +19,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 
 def uniaxial_stress_closed_form(strain: np.ndarray, p, tension: bool) -> np.ndarray:
@@ -102,7 +102,7 @@ def test_elastic_patch_test_is_exact(hypothesis, degree, cell):
         "loading.steps=1", "output.fields=false", "output.plots=false"])
     p = scene.materials["block"]
     problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD))
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     assert result.converged
     if hypothesis == "plane_stress":
         eps_yy, eps_xx = -pressure / p.E, p.nu * pressure / p.E

@@ -23,7 +23,7 @@ from contactdamage import compat
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import Geometry, SceneError, apply_overrides, scene_from_dict
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 COMM = MPI.COMM_WORLD
 E, NU = 31.0e9, 0.2
@@ -153,7 +153,7 @@ def block_scene(overrides):
 
 def solve(scene):
     problem = DamageProblem(scene, build_mesh(scene.geometry, COMM, gdim=2))
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     assert result.converged, result.reason
     return problem
 

@@ -19,7 +19,7 @@ from contactdamage.geometry import build_mesh
 from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
-from contactdamage.solver import run_load_steps
+from contactdamage.stepping import run_steps
 
 MU = 0.5
 H = 2.5e-4  # element size at the contact
@@ -40,7 +40,7 @@ def _run(overrides: list[str]):
         steps.append((record.load_factor, pair.force(), pair.friction.force(),
                       pair.friction.gathered()))
 
-    result = run_load_steps(problem, on_step, log=lambda line: None)
+    result = run_steps(problem, on_step, log=lambda line: None)
     assert result.converged, result.reason
     body = scene.materials["cylinder"]
     return steps, lambda P: closed_form(P, scene.geometry.radius, body.E, body.nu, body.E,

@@ -321,8 +321,8 @@ def test_rerun_removes_the_earlier_outputs_only(shared_tmp):
     assert (out / "notes.txt").read_text() == "old\n"
     assert (out / "other.png").read_text() == "old\n"
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        [LOCK_NAME, "fields.h5", "fields.xdmf", "history.csv", "notes.txt", "other.png",
-         "scene.toml", "summary.json"])
+        [LOCK_NAME, "checkpoint", "fields.h5", "fields.xdmf", "history.csv", "notes.txt",
+         "other.png", "scene.toml", "summary.json"])
 
 
 @pytest.mark.parametrize("where", ["file", "below a file"])
@@ -411,7 +411,7 @@ def test_claim_reports_a_busy_folder(shared_tmp):
 _ONE_RANK_FAILS = """
 import sys
 import contactdamage.run as run
-def fail(scene, out, comm, quiet=False, stop=None):
+def fail(scene, out, comm, quiet=False, stop=None, restart=False):
     if comm.rank == 1:
         raise RuntimeError("disk on fire")
     comm.barrier()

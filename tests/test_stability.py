@@ -22,7 +22,7 @@ from mpi4py import MPI
 import ufl
 from dolfinx import fem
 
-from contactdamage import cli, compat
+from contactdamage import cli, compat, stepping
 from contactdamage import solver as solvers
 from contactdamage.geometry import build_mesh
 from contactdamage.output import curve_labels
@@ -134,7 +134,7 @@ def test_monolithic_jacobian_matches_finite_differences():
     solvers.MonolithicSolver.__init__ = keep
     try:
         with pytest.raises(Done):
-            solvers.run_load_steps(problem, check, log=lambda line: None)
+            stepping.run_steps(problem, check, log=lambda line: None)
     finally:
         solvers.MonolithicSolver.__init__ = original
         problem.destroy()
@@ -240,7 +240,7 @@ def test_bulk_balance_error_is_the_closed_form_remainder():
         rows.append((record.external_work - record.stored_energy - record.damage_dissipation,
                      total))
 
-    result = solvers.run_load_steps(problem, on_step, log=lambda line: None)
+    result = stepping.run_steps(problem, on_step, log=lambda line: None)
     problem.destroy()
     assert result.converged
     gap, remainder_sum = np.array(rows).T
@@ -442,8 +442,8 @@ def test_step_budget_stops_the_run(shared_tmp, capsys):
 
 
 def test_creeping_is_told_from_progress():
-    w = solvers.CREEP_WINDOW
-    progress = solvers.Progress()
+    w = stepping.CREEP_WINDOW
+    progress = stepping.Progress()
     for _ in range(w - 1):
         progress.add(1e-4)
     assert not progress.creeping()  # too few steps to tell
@@ -509,17 +509,39 @@ def test_parallel_monolithic_newton_gives_the_serial_history(tmp_path):
     np.testing.assert_allclose(p["force"], s["force"], rtol=1e-6)
 
 
+def _distance_to_path(path, points) -> np.ndarray:
+    """Distance of each (displacement, force) point of ``points`` to the polyline of
+    ``path``'s steps (from the origin), both scaled by ``path``'s largest values."""
+    su, sf = np.max(np.abs(path["displacement"])), np.max(np.abs(path["force"]))
+    line = np.column_stack([np.r_[0.0, path["displacement"]] / su,
+                            np.r_[0.0, path["force"]] / sf])
+    a, ab = line[:-1], np.diff(line, axis=0)
+    x = np.column_stack([points["displacement"] / su, points["force"] / sf])[:, None, :]
+    t = np.clip(np.sum((x - a) * ab, axis=2) / np.maximum(np.sum(ab * ab, axis=1), 1e-300),
+                0.0, 1.0)
+    return np.min(np.linalg.norm(x - (a + t[..., None] * ab), axis=2), axis=1)
+
+
 @pytest.mark.slow
 def test_parallel_punch_gives_the_serial_path(tmp_path):
     """The built-in punch (monolithic Newton, dissipation control, held points, the energy
-    tolerance) on 2 ranks: the same 87 steps, past the peak and through its snap-backs, as
-    serially. The dissipation-controlled load factors are unknowns met to the scene's
-    equilibrium tolerance (1e-5 of the internal forces), so 1e-6 is asked; measured: 2e-9
-    to 2e-8 on the load factors, 5e-11 on the work."""
+    tolerance) on 2 ranks follows the serial path to its end, past the peak and through
+    its snap-backs. Up to the peak the steps are the serial ones (load factors measured
+    equal to 2e-9). Past it a dissipation-controlled step meets its dissipation to 1 %
+    (solver.DISSIPATION_TOLERANCE), so where the parallel round-off differs (it changes
+    with MUMPS's message timing: a run that also writes checkpoints stepped otherwise
+    from step 107 of 124) a step can land elsewhere on the same curve: every 2-rank point
+    must lie on the serial force-displacement polyline (measured 2.1e-3 of the peak at
+    worst, where the polyline cuts the bottom of a snap-back; 6e-9 when the steps are
+    the same), and the end state agree (force 1.8e-6, work 2e-5, dissipation 1e-5)."""
     from test_fe_damage import _run_serial_and_parallel
 
     s, p = _run_serial_and_parallel(tmp_path, ["punch", "--set", "output.fields=false"])
-    assert len(s) == len(p) and s["load_factor"][-1] == pytest.approx(1.0)
-    np.testing.assert_allclose(p["load_factor"], s["load_factor"], rtol=1e-6)
-    np.testing.assert_allclose(p["force"], s["force"], rtol=1e-6, atol=1e-6 * s["force"].max())
-    np.testing.assert_allclose(p["external_work"], s["external_work"], rtol=1e-6)
+    assert s["load_factor"][-1] == pytest.approx(1.0) and p["load_factor"][-1] == 1.0
+    peak = int(np.argmax(s["force"]))
+    np.testing.assert_allclose(p["load_factor"][:peak + 1], s["load_factor"][:peak + 1],
+                               rtol=1e-6)
+    np.testing.assert_allclose(p["force"][:peak + 1], s["force"][:peak + 1], rtol=1e-6)
+    assert np.max(_distance_to_path(s, p)) < 5e-3
+    for name in ("force", "external_work", "damage_dissipation"):
+        assert p[name][-1] == pytest.approx(s[name][-1], rel=1e-4), name

@@ -27,7 +27,8 @@ from contactdamage.friction import SLIP, STICK
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import SceneError, apply_overrides, scene_from_dict
-from contactdamage.solver import DisplacementSolver, run_load_steps
+from contactdamage.solver import DisplacementSolver
+from contactdamage.stepping import run_steps
 
 PRESSURE = 1.0e6
 TWO_BLOCKS = f"""
@@ -79,7 +80,7 @@ def problem_of(overrides=()):
 
 def solved(overrides=()):
     problem = problem_of(overrides)
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     assert result.converged, result.reason
     return problem
 
@@ -378,7 +379,7 @@ def test_hertz_cylinder_on_elastic_block():
 
     s = load_scene("hertz_block", ["output.fields=false", "output.plots=false"])
     problem = DamageProblem(s, build_mesh(s.geometry, MPI.COMM_WORLD, gdim=2))
-    result = run_load_steps(problem, lambda record: None, log=lambda line: None)
+    result = run_steps(problem, lambda record: None, log=lambda line: None)
     assert result.converged, result.reason
     R, q = s.geometry.radius, s.loading.value
     body, block = s.materials["cylinder"], s.materials["block"]

@@ -1,6 +1,7 @@
 """Checkpoints: the state of a run at its last converged step, to continue it from there.
 
-A run writes one after every converged step (``output.checkpoint``), into its results
+A run writes one after converged steps (``output.checkpoint``; :class:`Checkpoints` says
+which: at most 1/20 of the run's time goes into them) and when it ends, into its results
 folder::
 
     checkpoint/latest               the name of the last complete checkpoint
@@ -27,10 +28,13 @@ import errno
 import json
 import os
 import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from mpi4py import MPI
 
 from contactdamage import compat
 from contactdamage.results_folder import CHECKPOINTS as FOLDER
@@ -219,6 +223,53 @@ def write(out_dir: Path, step: int, state: StateWriter) -> None:
     error = comm.bcast(error, root=0)
     if error is not None:
         raise CheckpointWriteError(errno.EIO, error)
+
+
+# A checkpoint is written once the run has gone on for this many times what the last one
+# cost since it: at most 1/SPACING of the run's time goes into checkpoints (measured: 0.19 s
+# and 20 MB a checkpoint at 65k dofs, against steps of 1 s), and a killed run loses little.
+SPACING = 20.0
+
+
+class Checkpoints:
+    """Writes a run's checkpoints (collective calls, on every rank).
+
+    After a converged step (:meth:`after_step`) when :data:`SPACING` times the last
+    checkpoint's cost has passed since it (the first step always), and when the run ends
+    (:meth:`final`, also after a signal), so that a stopped run continues from its last
+    step.
+
+    Args:
+        out_dir: The results folder.
+        stepper: The run's :class:`~contactdamage.stepping.Stepper`.
+    """
+
+    def __init__(self, out_dir: Path, stepper):
+        self.out_dir = Path(out_dir)
+        self.stepper = stepper
+        self.comm = stepper.problem.comm
+        self.step = stepper.path.step  # the step of the latest checkpoint
+        self.cost = 0.0
+        self.since = time.perf_counter()
+
+    def after_step(self, step: int) -> None:
+        due = time.perf_counter() - self.since >= SPACING * self.cost or self.step == 0
+        if self.comm.bcast(due, root=0):
+            self.write(step)
+
+    def final(self, step: int) -> None:
+        if step > self.step:
+            self.write(step)
+
+    def write(self, step: int) -> None:
+        start = time.perf_counter()
+        p = self.stepper.problem
+        state = StateWriter(p.mesh, p.nq)
+        self.stepper.exchange_state(state)
+        write(self.out_dir, step, state)
+        self.step = step
+        self.since = time.perf_counter()
+        self.cost = self.comm.allreduce(self.since - start, op=MPI.MAX)
 
 
 def read(out_dir: Path, mesh, nq: int, history_columns: list[str]) -> Saved:

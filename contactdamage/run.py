@@ -224,12 +224,13 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
             stop.on_signal = lambda signum: writer.provisional_summary(
                 records, str(Interrupted(signum, len(records))), time.perf_counter() - start)
 
+        checkpoints = checkpoint.Checkpoints(out_dir, stepper) if scene.output.checkpoint \
+            else None
+
         def on_step(record: StepRecord) -> None:
             writer.write_step(record)
-            if scene.output.checkpoint:
-                state = checkpoint.StateWriter(problem.mesh, problem.nq)
-                stepper.exchange_state(state)
-                checkpoint.write(out_dir, record.step, state)
+            if checkpoints is not None:
+                checkpoints.after_step(record.step)
             if callback is not None:
                 callback(record)
             if stop is not None:  # after the write: step N is complete on disk
@@ -237,14 +238,17 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
 
         result = interrupted = None
         try:
-            if stop is not None:
-                stop.check(comm, len(records))  # a signal while meshing
-            attempt = None if stop is None else (lambda: stop.check(comm, len(records)))
-            result = stepper.run(on_step, attempt)
-        except Interrupted as err:
-            interrupted = err
-            result = RunResult(converged=False, reason=str(err), history=records,
-                               cuts=err.step_cuts)
+            try:
+                if stop is not None:
+                    stop.check(comm, len(records))  # a signal while meshing
+                attempt = None if stop is None else (lambda: stop.check(comm, len(records)))
+                result = stepper.run(on_step, attempt)
+            except Interrupted as err:
+                interrupted = err
+                result = RunResult(converged=False, reason=str(err), history=records,
+                                   cuts=err.step_cuts)
+            if checkpoints is not None:  # the last converged state (or restored to it)
+                checkpoints.final(stepper.path.step)
         finally:
             if result is None:  # an exception escaped: still close the files that hold the steps
                 result = RunResult(converged=False, reason="interrupted by an error",

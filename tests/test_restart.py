@@ -125,22 +125,24 @@ def test_a_continued_run_equals_an_uninterrupted_one(shared_tmp, weak_bar, case,
 
 
 def test_a_checkpoint_is_kept_whole_and_alone(shared_tmp):
-    """After each step the checkpoint folder holds that step only, both its files in it."""
+    """The checkpoint folder holds one step, both its files in it, and ``latest`` names it;
+    the first step has one, and so has the last (the run's end writes it)."""
     seen = []
     out = shared_tmp / "c"
 
     def look(record) -> None:
         if MPI.COMM_WORLD.rank == 0:
-            base = out / "checkpoint"
-            seen.append(((base / "latest").read_text(),
-                         sorted(p.name for p in base.iterdir()),
-                         sorted(p.name for p in (base / f"step_{record.step:06d}").iterdir())))
+            seen.append((out / "checkpoint" / "latest").read_text())
 
     run_scene(load_scene("block_tension", ["geometry.mesh_size=0.25", "loading.steps=3",
                                            "output.plots=false"]), out, quiet=True, on_step=look)
     if MPI.COMM_WORLD.rank == 0:
-        assert seen == [(f"step_{n:06d}", ["latest", f"step_{n:06d}"],
-                         ["state.json", "state.npz"]) for n in (1, 2, 3)]
+        base = out / "checkpoint"
+        assert seen[0] == "step_000001"
+        assert (base / "latest").read_text() == "step_000003"
+        assert sorted(p.name for p in base.iterdir()) == ["latest", "step_000003"]
+        assert sorted(p.name for p in (base / "step_000003").iterdir()) == ["state.json",
+                                                                            "state.npz"]
 
 
 @pytest.mark.parametrize("args, key, words", [
@@ -213,7 +215,7 @@ def test_a_killed_run_continues_where_it_was_killed(tmp_path):
     rows = len((out / "history.csv").read_text().splitlines()) - 1
     assert rows < 150
     saved = int((out / "checkpoint" / "latest").read_text().removeprefix("step_"))
-    assert rows - 1 <= saved <= rows
+    assert 1 <= saved <= rows
     assert cli.main(["run", "--restart", str(out), "--quiet"]) == 0
     assert_same_run(whole, out)
 

@@ -211,6 +211,43 @@ class FacetTerms:
         params = types.SimpleNamespace(lame_lambda=self.lame_lambda, lame_mu=self.lame_mu)
         return (1 - self.D_cell) * self.problem.effective_stress(w, params)
 
+    def normal_term(self, spec: Contact, gap, nu, k, n, v, ds) -> tuple:
+        """The normal contact term of one pair: one form for rigid obstacles and two bodies.
+
+        Penalty: ``p = k <-g>_+``. Nitsche (slave-sided): ``P = sigma_n(u) + k g``,
+        ``p = <-P>_+``, with ``sigma_n(w) = -nu . sigma(w) n`` the slave's normal stress.
+
+        Args:
+            spec: The ``[[contact]]`` entry (``method``, ``theta``).
+            gap: UFL gap ``g(u)``; nu: the normal it is measured along (into the slave);
+            k: the stiffness ``gamma E / h``; n: the slave's facet normal; v: the test
+                function; ds: the pair's contact measure.
+
+        Returns:
+            ``(pressure, trial, traction, own, theta)``: the pressure ``p >= 0``, the trial
+            pressure (``-k g`` or ``-P``: its positive part is ``p``), the traction's virtual
+            work ``-p nu . v t ds`` (for two bodies it goes through ``(I - P)^T``), and
+            Nitsche's consistency and symmetry term ``theta / k (P_- - sigma_n(u))
+            sigma_n(v) t ds``, which stays on the slave (None for the penalty); ``theta``
+            is a Constant on the mesh (``None`` with the penalty).
+        """
+        t, u = self.problem.thickness, self.problem.u
+        theta = own = None
+        if spec.method == "penalty":
+            trial = -k * gap
+            pressure = ufl.conditional(ufl.le(gap, 0), trial, 0)  # g = 0 counts as active
+        else:
+            theta = fem.Constant(self.mesh, PETSc.ScalarType(spec.theta))
+
+            def sigma_n(w):
+                return -ufl.dot(nu, ufl.dot(self.stress(w), n))
+
+            P = sigma_n(u) + k * gap
+            P_minus = ufl.conditional(ufl.le(P, 0), P, 0)  # P = 0 counts as active
+            pressure, trial = -P_minus, -P
+            own = theta / k * (P_minus - sigma_n(u)) * sigma_n(v) * t * ds
+        return pressure, trial, -pressure * ufl.dot(nu, v) * t * ds, own, theta
+
     def overlap_tolerance(self) -> float:
         """An initial overlap below this (m) is rounding: OVERLAP_TOLERANCE x the extent."""
         x = self.mesh.geometry.x
@@ -336,26 +373,11 @@ class RigidContact(FacetTerms):
             gamma = fem.Constant(self.mesh, PETSc.ScalarType(spec.gamma))
             gamma_h = gamma * self.E / ufl.CellDiameter(self.mesh)
             pair.stiffness = gamma_h
-            if spec.method == "penalty":
-                trial = -gamma_h * g
-                pressure = ufl.conditional(ufl.le(g, 0), trial, 0)  # g = 0 counts as active
-                terms.append(-pressure * ufl.dot(nu, v) * t * pair.ds)
-                if spec.friction > 0:
-                    terms.extend(self.friction.term(pair, nu, gamma_h, pressure, n))
-            else:
-                theta = fem.Constant(self.mesh, PETSc.ScalarType(spec.theta))
-
-                def sigma_n(w, nu=nu):
-                    return -ufl.dot(nu, ufl.dot(self.stress(w), n))
-
-                P = sigma_n(u) + gamma_h * g
-                P_minus = ufl.conditional(ufl.le(P, 0), P, 0)  # P = 0 counts as active
-                P_theta_v = theta * sigma_n(v) + gamma_h * ufl.dot(nu, v)
-                terms.append((P_minus * P_theta_v - theta * sigma_n(u) * sigma_n(v)) / gamma_h
-                             * t * pair.ds)
-                pressure, trial = -P_minus, -P
-                if spec.friction > 0:
-                    terms.extend(self.friction.term(pair, nu, gamma_h, pressure, n, theta))
+            pressure, trial, traction, own, theta = self.normal_term(spec, g, nu, gamma_h, n, v,
+                                                                     pair.ds)
+            terms.append(traction if own is None else traction + own)
+            if spec.friction > 0:
+                terms.extend(self.friction.term(pair, nu, gamma_h, pressure, n, theta))
             pair.pressure, pair.trial_pressure, pair.gap, pair.normal = pressure, trial, g, nu
         self._force_forms = [[fem.form(pair.pressure * pair.normal[i] * t * pair.ds)
                               for i in range(self.gdim)] for pair in self.pairs]

@@ -351,23 +351,10 @@ class TwoBodyContact(contact.FacetTerms):
                 nu.value[:] = -normal
             gap = ufl.dot(self.offset + p.u - self.u_m, nu)
             k = fem.Constant(msh, PETSc.ScalarType(c.gamma)) * self.E / ufl.CellDiameter(msh)
-            theta = None
-            if c.method == "nitsche":
-                theta = fem.Constant(msh, PETSc.ScalarType(c.theta))
-
-                def sigma_n(w, nu=nu):  # the slave's normal stress, (1 - D_cell) C:eps
-                    return -ufl.dot(nu, ufl.dot(self.stress(w), n))
-
-                P = sigma_n(p.u) + k * gap
-                P_minus = ufl.conditional(ufl.le(P, 0), P, 0)  # P = 0 counts as active
-                pressure, trial = -P_minus, -P
-                # The slave's consistency / symmetry term: slave test functions only, it
-                # stays on the slave (it is no interface traction: no P^T).
-                slave_terms.append(theta / k * (P_minus - sigma_n(p.u)) * sigma_n(v) * t * dsi)
-            else:
-                trial = -k * gap
-                pressure = ufl.conditional(ufl.le(gap, 0), trial, 0)  # g = 0 is active
-            terms.append(-pressure * ufl.dot(nu, v) * t * dsi)  # the traction: through P^T
+            pressure, trial, traction, own, theta = self.normal_term(c, gap, nu, k, n, v, dsi)
+            terms.append(traction)  # through P^T
+            if own is not None:  # the slave's own term: no interface traction, no P^T
+                slave_terms.append(own)
             pair = types.SimpleNamespace(
                 index=i, key=f"contact[{i}]", spec=c, tag=tag, ds=dsi,
                 facets=p.mesh_data.facet_tags.find(tag), normal=nu, gap=gap, stiffness=k,

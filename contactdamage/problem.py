@@ -17,6 +17,7 @@ from mpi4py import MPI
 
 from petsc4py import PETSc
 
+import dolfinx.fem.petsc as fem_petsc
 import ufl
 from dolfinx import fem
 from dolfinx import mesh as dmesh
@@ -607,6 +608,63 @@ class DamageProblem:
             return self._travel(pair), float(force @ motion) / float(np.linalg.norm(motion))
         forces = self.contact.pair_forces() if pair is not None else self.pairing.pair_forces()
         return self._load_displacement(), forces[index]
+
+    # --- the coupled displacement operator ---------------------------------------------------
+
+    @property
+    def has_contact(self) -> bool:
+        """Whether the operator has contact terms (rigid obstacles or two bodies): then it
+        is semismooth, and its Newton solves need the contact safeguards."""
+        return self.contact is not None or self.pairing is not None
+
+    def create_residual(self) -> PETSc.Vec:
+        """A vector for :meth:`assemble_residual`."""
+        return fem_petsc.create_vector(self.residual_form)
+
+    def create_jacobian(self) -> PETSc.Mat:
+        """A matrix for :meth:`assemble_jacobian`: the bulk's pattern, or with a contact
+        between two bodies the union of the bulk's and the coupling's, into which the bulk
+        assembles directly."""
+        A = fem_petsc.create_matrix(self.jacobian_form)
+        if self.pairing is None:
+            return A
+        fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
+        A.assemble()
+        union = self.pairing.create_matrix(A)
+        A.destroy()
+        return union
+
+    def assemble_residual(self, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        """The displacement residual at ``x`` into ``b``: the bulk with the rigid contact
+        and friction terms (one form), a two-body contact through ``(I - P)^T``, and the
+        Dirichlet rows as ``x - g``. ``x`` becomes the problem's ``u``, and what depends on
+        it follows: the master's displacement ``P u``, under a Newton scheme the damage,
+        the contact's cell damage."""
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        x.copy(compat.petsc_vec(self.u))
+        compat.scatter_forward(self.u)
+        if self.pairing is not None:
+            self.pairing.transfer(x)
+        if self.newton:
+            self.update_damage()  # damage from the committed history and this iterate
+        self.sync_coefficients()
+        with b.localForm() as b_local:
+            b_local.set(0.0)
+        fem_petsc.assemble_vector(b, self.residual_form)
+        fem_petsc.apply_lifting(b, [self.jacobian_form], bcs=[self.bcs], x0=[x], scale=-1.0)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if self.pairing is not None:
+            self.pairing.add_residual(b)
+        fem_petsc.set_bc(b, self.bcs, x, -1.0)
+
+    def assemble_jacobian(self, A: PETSc.Mat) -> None:
+        """The Jacobian at the state last given to :meth:`assemble_residual` into ``A``
+        (from :meth:`create_jacobian`)."""
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
+        A.assemble()
+        if self.pairing is not None:
+            self.pairing.add_coupling(A)
 
     def num_dofs(self) -> int:
         """Global number of displacement dofs."""

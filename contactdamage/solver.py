@@ -347,10 +347,12 @@ class SlidingModeSearch:
 
 
 class DisplacementSolver:
-    """PETSc SNES on the displacement residual of a problem (damage frozen).
+    """PETSc SNES on the displacement residual of a problem (damage frozen, or following u
+    under a Newton scheme).
 
     Args:
-        problem: The problem whose ``residual_form`` and ``jacobian_form`` are solved.
+        problem: The problem whose coupled operator (``assemble_residual``,
+            ``assemble_jacobian``: bulk, rigid and two-body contact, friction) is solved.
         prefix: PETSc options prefix, so that ``-cd_snes_monitor`` etc. work from the
             command line.
     """
@@ -358,23 +360,14 @@ class DisplacementSolver:
     def __init__(self, problem: DamageProblem, prefix: str = "cd_"):
         self.problem = problem
         s = problem.scene.solver
-        self.b = fem_petsc.create_vector(problem.residual_form)
-        self.A = fem_petsc.create_matrix(problem.jacobian_form)
-        # Contact against a master body: J = J_bulk + (I - P)^T (dr/du + dr/du_m P), in a
-        # matrix with the union of both patterns, into which the bulk assembles directly.
-        self.pairing = problem.pairing
-        if self.pairing is not None:
-            bulk = self.A
-            fem_petsc.assemble_matrix(bulk, problem.jacobian_form, bcs=problem.bcs)
-            bulk.assemble()
-            self.A = self.pairing.create_matrix(bulk)
-            bulk.destroy()
+        self.b = problem.create_residual()
+        self.A = problem.create_jacobian()
         self.x = compat.petsc_vec(problem.u).copy()
         self.snes = _newton_snes(problem.comm, prefix, (self._residual, self.b),
                                  (self._jacobian, self.A), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
                     **linear.direct_options(s.linear_solver)}
-        if problem.contact is not None or problem.pairing is not None:
+        if problem.has_contact:
             # Contact makes this a semismooth Newton on the active set: an iterate that
             # changes the set can raise |F| far past PETSc's divergence test (1e4 x |F0|)
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
@@ -392,7 +385,7 @@ class DisplacementSolver:
             self.snes.setLineSearchPreCheck(self.sliding)
         self.fallback = None
         self.fallback_kept = None
-        if problem.contact is not None or problem.pairing is not None:
+        if problem.has_contact:
             # Semismooth Newton without a line search is fast on contact, but it can
             # oscillate when slip leaves a body held by a few sticking nodes (a near-free
             # rigid motion; the eccentric blocks at mu = 0.1): a trust-region Newton is the
@@ -417,30 +410,10 @@ class DisplacementSolver:
         return NewtonTest(dtol)
 
     def _residual(self, snes, x, b) -> None:
-        p = self.problem
-        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-        x.copy(compat.petsc_vec(p.u))
-        compat.scatter_forward(p.u)
-        if self.pairing is not None:
-            self.pairing.transfer(x)
-        if p.newton:
-            p.update_damage()  # damage from the committed history and this iterate
-        p.sync_coefficients()
-        with b.localForm() as b_local:
-            b_local.set(0.0)
-        fem_petsc.assemble_vector(b, p.residual_form)
-        fem_petsc.apply_lifting(b, [p.jacobian_form], bcs=[p.bcs], x0=[x], scale=-1.0)
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        if self.pairing is not None:
-            self.pairing.add_residual(b)
-        fem_petsc.set_bc(b, p.bcs, x, -1.0)
+        self.problem.assemble_residual(x, b)
 
     def _jacobian(self, snes, x, A, P) -> None:
-        A.zeroEntries()
-        fem_petsc.assemble_matrix(A, self.problem.jacobian_form, bcs=self.problem.bcs)
-        A.assemble()
-        if self.pairing is not None:
-            self.pairing.add_coupling(A)
+        self.problem.assemble_jacobian(A)
 
     def solve(self) -> int:
         """Solve from the current ``u``; returns the number of Newton iterations.

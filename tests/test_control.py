@@ -178,9 +178,13 @@ def test_notched_bar_local_past_the_snap_back(shared_tmp):
     jumped = len(forces) > 1 and -np.min(np.diff(forces)) > 0.5
     assert jumped or not rows_disp["converged"]
 
+    # Up to 8 cuts in a row: serially no step needs more than 4 (the path is the same with
+    # either), but under mpirun -n 2 the parallel round-off, which changes from run to run,
+    # has twice left one step past the snap-back (control 1.75e-3) unsettled after 4 cuts
+    # ("the damage loop stopped contracting"), in 2 of about 10 fresh-clone CI runs.
     scene = notched_bar(['control.kind="strain_increment"', "control.value=4e-3",
                          "control.steps=80", "control.min_load_fraction=0.2",
-                         "solver.max_step_cuts=4"])
+                         "solver.max_step_cuts=8"])
     summary = run_scene(scene, shared_tmp / "ctl", quiet=True)
     assert summary["converged"], summary["reason"]
     assert "force fell below 20 %" in summary["reason"]

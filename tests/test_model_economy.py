@@ -6,6 +6,8 @@ import pytest
 
 from mpi4py import MPI
 
+import basix
+
 from contactdamage.economy import QUICK, VARIANTS, inventory
 from contactdamage.geometry import build_mesh
 from contactdamage.nonlocal_ import GradientSmoother, IntegralAverager
@@ -58,9 +60,20 @@ def test_only_the_declared_physics_is_built(built, label):
         assert inv["forms_by_part"]["interface_friction"] == 0
     # Newton's damage tangent only for solver.scheme = "newton".
     assert inv["damage_tangent"] == (scene.solver.scheme == "newton")
-    # Sizes: one vector dof pair per node (P1), one point per P1 triangle.
-    assert inv["displacement_dofs"] == problem.num_dofs()
-    assert inv["quadrature_points"] == inv["cells"] * problem.nq
+    # Sizes, counted from the mesh and basix, not from the spaces the inventory reads: a
+    # dof per node and direction (P1: the vertices; P2: also the edges), and the points of
+    # the basix rule of the problem's quadrature degree in every cell.
+    msh = problem.mesh
+    nodes = msh.topology.index_map(0).size_global
+    if scene.model.degree == 2:
+        msh.topology.create_entities(1)
+        nodes += msh.topology.index_map(1).size_global
+    assert inv["displacement_dofs"] == 2 * nodes
+    cells = msh.topology.index_map(2).size_global
+    cell_type = getattr(basix.CellType, msh.topology.cell_name())
+    points, _ = basix.make_quadrature(cell_type, problem.qdeg)
+    assert inv["cells"] == cells
+    assert inv["quadrature_points"] == cells * len(points)
 
 
 def test_form_counts(built):

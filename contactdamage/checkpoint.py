@@ -37,6 +37,7 @@ import numpy as np
 from mpi4py import MPI
 
 from contactdamage import compat
+from contactdamage.output import ResultsWriteError
 from contactdamage.results_folder import CHECKPOINTS as FOLDER
 from contactdamage.scene import SceneError
 from contactdamage.stepping import StepRecord
@@ -44,9 +45,10 @@ from contactdamage.stepping import StepRecord
 LATEST = "latest"
 
 
-class CheckpointWriteError(OSError):
+class CheckpointWriteError(ResultsWriteError):
     """A checkpoint could not be written (a full disk); the previous one is intact.
-    Raised on every rank."""
+    Raised on every rank; the command line reports it as any results that cannot be
+    written (one line, exit 5)."""
 
 
 @dataclass

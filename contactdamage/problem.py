@@ -451,8 +451,13 @@ class DamageProblem:
         local = float(np.max(np.abs(self.trial.D - previous), initial=0.0))
         return self.comm.allreduce(local, op=MPI.MAX)
 
-    def begin_step(self) -> None:
-        """A step starts: no point is held at a kink of the damage law yet."""
+    def begin_step(self, lam: float, target: float) -> None:
+        """A step from load factor ``lam`` to ``target`` starts: a frictional obstacle that
+        starts to move in it shifts the body with it (its predictor, see
+        :meth:`contactdamage.friction.Friction.predict`), and no point is held at a kink
+        of the damage law yet."""
+        if self.contact is not None:
+            self.contact.friction.predict(lam, target)
         if self.newton:
             self.cycling.reset()
 
@@ -507,6 +512,20 @@ class DamageProblem:
         if self.monolithic:
             self.regularisation.field.x.array[:] = self._e_committed
 
+    def restore_step(self, u: PETSc.Vec) -> None:
+        """Back to the last converged step after a failed one: the trial history, the
+        displacement ``u`` of that step, and what the contact forms see of them."""
+        self.restore_history()
+        u.copy(compat.petsc_vec(self.u))
+        compat.scatter_forward(self.u)
+        self._follow_state()
+
+    def _follow_state(self) -> None:
+        """What the contact forms see of u and D: the master's ``P u``, the cell damage."""
+        if self.pairing is not None:
+            self.pairing.transfer(compat.petsc_vec(self.u))
+        self.sync_coefficients()
+
     def exchange_state(self, store) -> None:
         """Hand the committed state (after :meth:`commit_history`; u is the stepper's) to a
         :class:`~contactdamage.checkpoint.StateWriter`, or take it up from a
@@ -528,15 +547,12 @@ class DamageProblem:
         if not store.reading:
             return
         # What follows from the committed state, as commit_history leaves it.
-        self.trial = self.committed.copy()
-        self.D.x.array[:] = self.committed.D
         if self.dissipation_control:
             self.D_committed.x.array[:] = self.committed.D
         if self.monolithic:
             self._e_committed = self.regularisation.field.x.array.copy()
-        if self.pairing is not None:
-            self.pairing.transfer(compat.petsc_vec(self.u))
-        self.sync_coefficients()
+        self.restore_history()  # the trial state and D from it
+        self._follow_state()
 
     # --- measurements -----------------------------------------------------------------------
 
@@ -643,11 +659,9 @@ class DamageProblem:
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         x.copy(compat.petsc_vec(self.u))
         compat.scatter_forward(self.u)
-        if self.pairing is not None:
-            self.pairing.transfer(x)
         if self.newton:
             self.update_damage()  # damage from the committed history and this iterate
-        self.sync_coefficients()
+        self._follow_state()
         with b.localForm() as b_local:
             b_local.set(0.0)
         fem_petsc.assemble_vector(b, self.residual_form)

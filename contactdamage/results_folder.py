@@ -22,6 +22,8 @@ CHECKPOINTS = "checkpoint"  # a folder: contactdamage.checkpoint
 OUTPUTS = ("summary.json", ".summary.json.partial", CHECKPOINTS, "fields.xdmf",
            "fields.xdmf.tmp", "fields.h5", "history.csv", "scene.toml", "contact_nodes.csv",
            "profile.csv", "force_displacement.png", "damage.png")
+# What a run that continues from a checkpoint removes: the summary of the run that ended.
+SUMMARIES = OUTPUTS[:2]
 # Held (flock) by rank 0 for the whole run; holds that rank's pid. Never removed: unlinking
 # a lock file lets two runs lock two different files of the same name.
 LOCK_NAME = ".contactdamage.lock"
@@ -68,7 +70,7 @@ class ResultsFolder:
             if error is None and self._lock_fd is None:
                 self._lock_fd, error = _check(self.path)
             if error is None:
-                error = _remove_outputs(self.path, OUTPUTS if clear else OUTPUTS[:2])
+                error = _remove_outputs(self.path, OUTPUTS if clear else SUMMARIES)
         _raise_on_every_rank(self.comm, error)
 
     def release(self) -> None:
@@ -128,8 +130,8 @@ def _create(path: Path) -> str | None:
 
 
 def _remove_outputs(path: Path, names: tuple[str, ...]) -> str | None:
-    """Rank 0: remove the files ``names`` (of :data:`OUTPUTS`, only those), and with all of
-    them the checkpoints; the error or None."""
+    """Rank 0: remove the files ``names`` (of :data:`OUTPUTS`, only those; the checkpoint
+    folder whole); the error or None."""
     for name in names:
         target = path / name
         try:

@@ -556,9 +556,7 @@ class Stepper:
                 if ratio:
                     self.u.axpy(ratio, self.increment)
                 compat.scatter_forward(p.u)
-                if p.contact is not None:  # friction: an obstacle starting to move
-                    p.contact.friction.predict(path.lam, path.target)
-                p.begin_step()
+                p.begin_step(path.lam, path.target)
                 try:
                     iterations, snes_its = path.solve()
                     self._check_step_size()
@@ -605,16 +603,9 @@ class Stepper:
                 raise CoarseStep(coarse)
 
     def _restore(self) -> None:
-        """Back to the last converged step after a failed one: history, u, the load, and
-        what the contact forms see (u_m = P u, D_cell)."""
-        p = self.problem
-        p.restore_history()
-        self.u_prev.copy(self.u)
-        compat.scatter_forward(p.u)
-        if p.pairing is not None:
-            p.pairing.transfer(self.u)
-        p.sync_coefficients()
-        p.set_load(self.path.lam)
+        """Back to the last converged step after a failed one, its load included."""
+        self.problem.restore_step(self.u_prev)
+        self.problem.set_load(self.path.lam)
 
     def _record(self, iterations: int, snes_its: int, wall_time: float) -> StepRecord:
         """The history row of a converged, committed step (collective)."""

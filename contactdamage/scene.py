@@ -612,10 +612,25 @@ def _check_default_loading(data: dict, loading: Loading, contacts: tuple) -> Non
                                         "and supports alone")
 
 
+SCHEMES = ("staggered", "newton", "auto")
+
+
+def _resolve_scheme(solver: Solver, model: Model, control: bool) -> Solver:
+    """``scheme = "auto"``: the scheme that the stability map (docs/stability.md) shows
+    passing for the model: Newton on (u, ε̄) with dissipation control past the peaks for the
+    gradient model; the staggered loop for the local model (whose Newton cycles among
+    points held at the kinks of its point law) and the integral one, and under indirect
+    control, which needs it."""
+    if solver.scheme != "auto":
+        return solver
+    newton = model.regularisation == "gradient" and not control
+    return dataclasses.replace(solver, scheme="newton" if newton else "staggered")
+
+
 def _check_solver(s: Solver) -> None:
     _one_of("solver.linear_solver", s.linear_solver, LINEAR_SOLVERS)
     _one_of("solver.damage_acceleration", s.damage_acceleration, ("anderson", "none"))
-    _one_of("solver.scheme", s.scheme, ("staggered", "newton"))
+    _one_of("solver.scheme", s.scheme, SCHEMES)
     for name in ("damage_tolerance", "residual_tolerance", "snes_rtol", "snes_atol"):
         _positive(f"solver.{name}", getattr(s, name))
     for name in ("max_staggered_iterations", "snes_max_it", "growth_iterations"):
@@ -794,6 +809,7 @@ def scene_from_dict(data: dict, base: Path | None = None) -> Scene:
     _check_loading(loading, dim)
     solver = _build(Solver, data.get("solver", {}), "solver")
     _check_solver(solver)
+    solver = _resolve_scheme(solver, model, "control" in data)
     if solver.scheme == "newton" and model.regularisation == "integral":
         raise SceneError("solver.scheme", "'newton' is for the local and gradient models; "
                                           "the integral model uses 'staggered'")

@@ -42,9 +42,13 @@ from contactdamage.solver import (
 # run stops (a step that changes nothing would otherwise "converge" without iterating and
 # the stepping go round in circles at a snap-back).
 MIN_INCREMENT = 1e-9
-# A load-controlled run that stops once its displacement per load factor has grown this many
-# times over its initial (elastic) value is at a limit point of the load.
+# A load-controlled run is at a limit point of its load once its displacement per load factor
+# has grown this many times over its initial (elastic) value, or once the parabola through
+# its last three steps puts the peak of the load within LIMIT_GAP of the load factor reached:
+# a load step that then fails is not cut again. At mu = 0.02 the eccentric blocks spent 90 of
+# their 170 s cutting steps below 1.5e-3 of their limit load (docs/stability.md, section 10).
 LIMIT_SOFTENING = 20.0
+LIMIT_GAP = 5e-3
 
 # A load step that dissipates more than this fraction of the energy stored at its start
 # has jumped across a snap-back (LoadPath hands over to dissipation control, at
@@ -98,9 +102,15 @@ class RunResult:
 
 # --- words for a stop ---------------------------------------------------------------------
 
-def _limit_point_hint(history: list[StepRecord]) -> str:
-    """A hint for a load-controlled run that stops where its response softens without bound
-    (a limit point: beyond the peak of a prescribed load there is no equilibrium)."""
+def _limit_point(history: list[StepRecord]) -> str:
+    """Why the last converged steps of a load-controlled run sit at a limit point of the load
+    ("" if they do not): beyond the peak of a prescribed load there is no equilibrium.
+
+    Two signs: the displacement per load factor has grown :data:`LIMIT_SOFTENING` times over
+    its initial value, or the parabola λ(u) through the last three steps has its maximum
+    ahead of them, within :data:`LIMIT_GAP` of the load factor reached (near a smooth limit
+    point λ* - λ falls with the square of u* - u).
+    """
     if len(history) < 3:
         return ""
     first, before, last = history[0], history[-2], history[-1]
@@ -109,11 +119,31 @@ def _limit_point_hint(history: list[StepRecord]) -> str:
         return ""
     initial = abs(first.displacement / first.load_factor)
     now = abs((last.displacement - before.displacement) / dlam)
-    if initial == 0 or now < LIMIT_SOFTENING * initial:
+    if initial > 0 and now >= LIMIT_SOFTENING * initial:
+        return (f"the displacement per load factor had grown to {now / initial:.0f} times its "
+                f"initial value")
+    lam = np.array([r.load_factor for r in history[-3:]])
+    u = np.array([r.displacement for r in history[-3:]])
+    span = u[-1] - u[0]
+    if not (np.all(np.diff(lam) > 0) and span != 0 and np.all(np.diff(u) * span > 0)):
         return ""
-    return (f"; the displacement per load factor had grown to {now / initial:.0f} times its "
-            f"initial value: the load is at its limit point near load factor "
-            f"{last.load_factor:.5g}, past which a prescribed load has no equilibrium "
+    a, b, c = np.polyfit((u - u[0]) / span, lam, 2)  # in s = (u - u0) / span, s = 1 last
+    if a >= 0 or -b / (2 * a) <= 1.0:
+        return ""  # no maximum, or it is behind the last step
+    peak = c - b * b / (4 * a)
+    if peak - lam[-1] > LIMIT_GAP * lam[-1]:
+        return ""
+    return (f"the parabola through the last three steps peaks at load factor {peak:.5g}, "
+            f"{(peak - lam[-1]) / lam[-1]:.1e} above the last one")
+
+
+def _limit_point_hint(history: list[StepRecord]) -> str:
+    """A hint for a load-controlled run that stops at a limit point of its load."""
+    why = _limit_point(history)
+    if not why:
+        return ""
+    return (f"; {why}: the load is at its limit point near load factor "
+            f"{history[-1].load_factor:.5g}, past which a prescribed load has no equilibrium "
             "(solver.scheme = \"newton\" follows the path past it under dissipation control; "
             "docs/solver.md)")
 
@@ -212,6 +242,9 @@ class LoadPath:
                     else None)
         self.end_reason = "reached load factor 1"
         self.nominal = 1.0 / problem.scene.loading.steps
+        # Only a prescribed force has a limit point (a prescribed displacement has none).
+        loading = problem.scene.loading
+        self.force_load = loading.kind == "pressure" and loading.ramp_to >= 1.0
         self.stages = problem.load_stages()
         self.step, self.lam, self.lam_increment, self.dlam = 0, 0.0, 0.0, self.nominal
         self.cuts_in_a_row = self.total_cuts = 0
@@ -298,6 +331,10 @@ class LoadPath:
                                                 1e-3 * self.dissipated, 1e-12)
             self.log(f"  {failure}; dissipation control from here, {self.dtau:.4g} J/m a step")
             return ""
+        if not self.controlled and self.force_load and _limit_point(history):
+            # Cutting would only creep up to a load the scene cannot pass.
+            return (f"load step from load factor {self.lam:.6g} failed: {failure}"
+                    f"{_limit_point_hint(history)}")
         self.cuts_in_a_row += 1
         size = (self.dtau / max(self.dtau_increment, self.dtau) if self.controlled
                 else self.dlam / self.nominal)

@@ -256,6 +256,19 @@ def test_overrides_apply():
     assert scene.supports[0].fix == ("x", "y")
 
 
+def test_auto_scheme_picks_the_scheme_per_model():
+    """``solver.scheme = "auto"`` (the punch's) is resolved once the model is known: Newton for
+    the gradient model, the staggered loop for the local and integral ones and under
+    indirect control."""
+    assert load_scene("punch").solver.scheme == "newton"
+    assert load_scene("punch", ['model.regularisation="local"']).solver.scheme == "staggered"
+    auto = ['solver.scheme="auto"']
+    assert load_scene("block_compression", auto).solver.scheme == "staggered"  # local
+    assert load_scene("notched_bar", auto).solver.scheme == "newton"  # gradient
+    assert load_scene("notched_bar", [*auto, 'model.regularisation="integral"']
+                      ).solver.scheme == "staggered"
+
+
 def test_overrides_append_array_entries():
     """The index one past the last entry adds a support or a contact; a scene without any
     contact gets its first one; an index beyond that is refused in one line."""

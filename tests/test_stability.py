@@ -347,15 +347,15 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
 
 
 @pytest.mark.slow
-def test_local_punch_reaches_its_full_indentation_with_the_staggered_loop(shared_tmp):
-    """The punch with the local model: Newton stops at 0.08 mm (held points that never
-    settle), the staggered loop with Anderson mixing goes the whole 1 mm along a path (the
-    energy balance within 1.3e-3 at every step, measured; 317 steps, 56 s). Its force
-    passes its peak (1.10 MN at 0.23 mm) and ends at 0.90 of it: the local model's damage
-    stays in a thin band under the punch, where the gradient model crushes a wedge and
-    keeps 1.3 % (test_punch_reaches_its_full_indentation)."""
-    _punch_path(shared_tmp / "punch_local",
-                ['model.regularisation="local"', 'solver.scheme="staggered"'], end_share=0.95)
+def test_local_punch_reaches_its_full_indentation(shared_tmp):
+    """The punch with the local model, as a user runs it (``--set
+    model.regularisation=local``): its ``scheme = "auto"`` takes the staggered loop with
+    Anderson mixing, which goes the whole 1 mm along a path (the energy balance within
+    1.3e-3 at every step, measured; 317 steps, 56 s), where Newton stops at 0.08 mm (held
+    points that never settle). Its force passes its peak (1.10 MN at 0.23 mm) and ends at
+    0.90 of it: the local model's damage stays in a thin band under the punch, where the
+    gradient model crushes a wedge and keeps 1.3 % (test_punch_reaches_its_full_indentation)."""
+    _punch_path(shared_tmp / "punch_local", ['model.regularisation="local"'], end_share=0.95)
 
 
 def _elastic_punch(extra: list[str]):
@@ -452,6 +452,31 @@ def test_creeping_is_told_from_progress():
         in progress.creeping()
     progress.add(0.5)  # one good step among them is progress
     assert not progress.creeping()
+
+
+def _records(lam, u):
+    return [stepping.StepRecord(i + 1, a, b, 0.0, 1, 1, 0.0, 0.0) for i, (a, b) in
+            enumerate(zip(lam, u, strict=True))]
+
+
+def test_limit_point_is_told_from_the_last_steps():
+    """A smooth limit point λ = λ* - c (u* - u)^2 is told from the last three steps once they
+    are within LIMIT_GAP of λ* (the parabola through them gives λ* exactly), or once the
+    displacement per load factor has grown LIMIT_SOFTENING times; steps still far below
+    the peak, or a linear response, are not at a limit point."""
+    lam_star, u_star = 0.8, -4e-4
+    u = np.array([-1e-4, -2e-4, -3e-4, -3.9e-4, -3.99e-4])
+    lam = lam_star - 5e6 * (u_star - u) ** 2  # 0.35, 0.6, 0.75, 0.7995, 0.799995
+    assert stepping._limit_point(_records(lam[:3], u[:3])) == ""  # 6.7e-2 below λ*
+    assert ("the parabola through the last three steps peaks at load factor 0.8, 6.3e-04 "
+            "above the last one") == stepping._limit_point(_records(lam[:4], u[:4]))
+    # The last increment, (9e-6 / 4.95e-4) / (1e-4 / 0.35) = 64 times softer than the first.
+    assert stepping._limit_point(_records(lam, u)) == (
+        "the displacement per load factor had grown to 64 times its initial value")
+    linear_u = -np.arange(1, 7) * 1e-4
+    assert stepping._limit_point(_records(0.1 * np.arange(1, 7), linear_u)) == ""
+    # Unloading, or a parabola whose top is behind the last step, is no limit ahead.
+    assert stepping._limit_point(_records(lam[2::-1], u[2::-1])) == ""
 
 
 @pytest.mark.serial

@@ -1,7 +1,8 @@
 """contactdamage: frictional contact between concrete bodies that soften by Mazars damage.
 
-The point law (:mod:`contactdamage.mazars`) and the scene schema
-(:mod:`contactdamage.scene`) import no DOLFINx; everything finite-element lives in
+The point law (:mod:`contactdamage.mazars`), the point history
+(:mod:`contactdamage.damage_state`) and the scene schema (:mod:`contactdamage.scene`) import
+no DOLFINx; everything finite-element lives in
 :mod:`contactdamage.problem`, :mod:`contactdamage.solver` and :mod:`contactdamage.output`.
 """
 

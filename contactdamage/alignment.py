@@ -481,7 +481,7 @@ def cell_field(problem, values: np.ndarray | None = None) -> CellField:
 
     msh = problem.mesh
     owned = msh.topology.index_map(msh.topology.dim).size_local
-    values = problem.committed.D if values is None else values
+    values = problem.state.committed.D if values is None else values
     weights = problem.qweights / problem.qweights.sum()
     means = (values.reshape(-1, problem.nq) @ weights)[:owned]
     ncorners = 4 if msh.topology.cell_name() == "quadrilateral" else 3

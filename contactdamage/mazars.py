@@ -370,6 +370,18 @@ class MazarsState:
             kappa=self.kappa.copy(), D=self.D.copy(), D_t=self.D_t.copy(), D_c=self.D_c.copy()
         )
 
+    def take(self, points: np.ndarray) -> MazarsState:
+        """The history at ``points`` (a copy)."""
+        return MazarsState(kappa=self.kappa[points], D=self.D[points], D_t=self.D_t[points],
+                           D_c=self.D_c[points])
+
+    def put(self, points: np.ndarray, values: MazarsState) -> None:
+        """Write ``values`` into the history at ``points``."""
+        self.kappa[points] = values.kappa
+        self.D[points] = values.D
+        self.D_t[points] = values.D_t
+        self.D_c[points] = values.D_c
+
 
 def update(
     eps3: np.ndarray,
@@ -535,30 +547,59 @@ def stress(eps3: np.ndarray, D: np.ndarray, params: MazarsParameters) -> np.ndar
 
 
 def damage_tangent(eps: np.ndarray, committed: MazarsState, params: MazarsParameters,
-                             state: str, step: float | None = None) -> np.ndarray:
-    """dD/dε of :func:`update` (the consistent tangent) by central differences.
+                   state: str) -> np.ndarray:
+    """dD/dε of :func:`update` for the local model (the consistent tangent), (N, d, d): the
+    closed form of :func:`damage_tangents`."""
+    return damage_tangents(eps, committed, params, state)[0]
 
-    The update is differentiated as a whole, so the strain dependence of the weights α,
-    the clips and the history are all in it; an analytic tangent that drops dα/dε is off
-    by 10-50 % in mixed tension-compression states, and Newton then converges only
-    linearly. At the damage front (ε̃ within 2 h of κ_n) the loading branch is taken
-    (:func:`loading_branch`). Costs 2 d(d+1)/2 extra point-law evaluations, vectorised
-    over the points.
+
+def driven_damage_tangents(eps: np.ndarray, committed: MazarsState, params: MazarsParameters,
+                           state: str, eps_driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two partial derivatives of :func:`update` when a nonlocal strain ε̄ drives κ:
+    ``(dD/dε at fixed ε̄, (N, d, d); dD/dε̄ at fixed ε, (N,))``, which the coupled
+    (monolithic) Newton of the gradient model needs; the closed form of
+    :func:`damage_tangents`."""
+    return damage_tangents(eps, committed, params, state, eps_driving)
+
+
+def damage_tangents_by_differences(eps: np.ndarray, committed: MazarsState,
+                                   params: MazarsParameters, state: str,
+                                   eps_driving: np.ndarray | None = None,
+                                   step: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`damage_tangents` by central differences of the whole update (the check of the
+    closed form, and what Newton used before it).
+
+    The strain dependence of the weights α, the clips and the history are all in it. At
+    the damage front (ε̄ within 2 h of κ_n) the loading branch is taken
+    (:func:`loading_branch`). Costs 2 d(d+1)/2 point-law evaluations (2 more for dD/dε̄),
+    vectorised over the points.
 
     Args:
         eps: Strains as given to :func:`full_strain`, (N, d, d).
         committed: History of the last converged step.
         params: Material constants.
         state: One of :data:`STRAIN_STATES`.
+        eps_driving: The driving (nonlocal) strain, (N,); ``None``: the local one.
         step: Strain perturbation; defaults to 1e-6 κ0 (D varies on the scale of κ0).
 
     Returns:
-        (N, d, d) symmetric tensors.
+        ``(dD/dε, (N, d, d); dD/dε̄, (N,))``; the second is zero for the local model.
     """
     h = 1e-6 * params.kappa0 if step is None else step
-    history = loading_branch(committed, equivalent_strain(full_strain(eps, params.nu, state)), h)
-    return _strain_derivative(
-        lambda e: update(full_strain(e, params.nu, state), history, params).D, eps, h)
+    eps3 = full_strain(eps, params.nu, state)
+    if eps_driving is None:
+        history = loading_branch(committed, equivalent_strain(eps3), h)
+        tangent = _strain_derivative(
+            lambda e: update(full_strain(e, params.nu, state), history, params).D, eps, h)
+        return tangent, np.zeros(len(eps))
+    eps_driving = np.asarray(eps_driving, dtype=float)
+    history = loading_branch(committed, eps_driving, h)
+    tangent = _strain_derivative(
+        lambda e: update(full_strain(e, params.nu, state), history, params, eps_driving).D,
+        eps, h)
+    plus = update(eps3, history, params, eps_driving + h).D
+    minus = update(eps3, history, params, eps_driving - h).D
+    return tangent, (plus - minus) / (2 * h)
 
 
 def _strain_derivative(function, eps: np.ndarray, h: float) -> np.ndarray:
@@ -603,38 +644,6 @@ def equivalent_strain_tangent(eps: np.ndarray, nu: float, state: str) -> np.ndar
     return grad
 
 
-def driven_damage_tangents(eps: np.ndarray, committed: MazarsState, params: MazarsParameters,
-                           state: str, eps_driving: np.ndarray,
-                           step: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The two partial derivatives of :func:`update` when a nonlocal strain drives κ.
-
-    With ``κ = max(κ_n, ε̄)``, ``D`` depends on the local strain through the weights α and
-    on the driving strain ``ε̄`` through κ; the coupled (monolithic) Newton of the gradient
-    model needs both. Central differences of the whole update, as :func:`damage_tangent`.
-
-    Args:
-        eps: Strains as given to :func:`full_strain`, (N, d, d).
-        committed: History of the last converged step.
-        params: Material constants.
-        state: One of :data:`STRAIN_STATES`.
-        eps_driving: The driving (nonlocal) strain at the points, (N,).
-        step: Perturbation; defaults to 1e-6 κ0.
-
-    Returns:
-        ``(dD/dε at fixed ε̄, (N, d, d); dD/dε̄ at fixed ε, (N,))``.
-    """
-    h = 1e-6 * params.kappa0 if step is None else step
-    eps_driving = np.asarray(eps_driving, dtype=float)
-    history = loading_branch(committed, eps_driving, h)
-    tangent = _strain_derivative(
-        lambda e: update(full_strain(e, params.nu, state), history, params, eps_driving).D,
-        eps, h)
-    eps3 = full_strain(eps, params.nu, state)
-    plus = update(eps3, history, params, eps_driving + h).D
-    minus = update(eps3, history, params, eps_driving - h).D
-    return tangent, (plus - minus) / (2 * h)
-
-
 def loading_branch(committed: MazarsState, eps_driving: np.ndarray, h: float) -> MazarsState:
     """The history to differentiate :func:`update` with: the loading branch at the front.
 
@@ -654,3 +663,155 @@ def loading_branch(committed: MazarsState, eps_driving: np.ndarray, h: float) ->
     for values in (moved.D, moved.D_t, moved.D_c):
         values[front] = 0.0
     return moved
+
+
+# --- the consistent tangent in closed form -------------------------------------------------
+
+def _principal_frame(eps3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Principal strains (N, 3) and directions (N, 3, 3, as columns), in no set order.
+
+    A plane strain (no xz, yz shear) has them in closed form: the in-plane pair at the
+    angle ``atan2(2 eps_xy, eps_xx - eps_yy) / 2`` and ``eps_zz`` along z; any other
+    strain gets the batched ``eigh``.
+    """
+    eps3 = _as_batch(eps3, 3, "eps3")
+    if np.any(eps3[:, :2, 2]) or np.any(eps3[:, 2, :2]):
+        return principal_strains(eps3)
+    a, b = eps3[:, 0, 0], eps3[:, 1, 1]
+    c = 0.5 * (eps3[:, 0, 1] + eps3[:, 1, 0])
+    mean, radius = 0.5 * (a + b), np.hypot(0.5 * (a - b), c)
+    theta = 0.5 * np.arctan2(2.0 * c, a - b)
+    cos, sin = np.cos(theta), np.sin(theta)
+    values = np.stack([mean + radius, mean - radius, eps3[:, 2, 2]], axis=1)
+    vectors = np.zeros((len(eps3), 3, 3))
+    vectors[:, 0, 0], vectors[:, 1, 0] = cos, sin
+    vectors[:, 0, 1], vectors[:, 1, 1] = -sin, cos
+    vectors[:, 2, 2] = 1.0
+    return values, vectors
+
+
+def _weight_gradient(e: np.ndarray, params: MazarsParameters) -> np.ndarray:
+    """The gradient of ``alpha_t`` (:func:`weights`) with respect to the principal strains
+    ``e`` (N, 3), (N, 3); ``alpha_c = 1 - alpha_t`` has the opposite one. Zero where the
+    weights are clipped or there is no extension (they take their limit there)."""
+    E, nu = params.E, params.nu
+    lam, mu = params.lame_lambda, params.lame_mu
+    s = lam * np.sum(e, axis=1, keepdims=True) + 2.0 * mu * e
+    h_e = np.where(e > 0.0, e, 0.0)  # H_i e_i
+    extended = e > 0.0
+    sum_h = np.sum(h_e, axis=1, keepdims=True)
+
+    def numerator(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # num = sum_j eps_j H_j e_j with eps_j = ((1 + nu) s'_j - nu sum_k s'_k) / E and
+        # s'_j = P_j s_j (P_j = [s_j > 0] for tension). With ds_j/de_i = lam + 2 mu d_ij:
+        # d(num)/de_i = ((1 + nu)(lam a + 2 mu P_i h_i) - nu A (lam c + 2 mu P_i)) / E
+        #               + eps_i H_i,  a = sum_j P_j h_j, A = sum_j h_j, c = sum_j P_j.
+        s_part = part * s
+        eps_part = ((1.0 + nu) * s_part - nu * np.sum(s_part, axis=1, keepdims=True)) / E
+        a = np.sum(part * h_e, axis=1, keepdims=True)
+        c = np.sum(part, axis=1, keepdims=True)
+        grad = ((1.0 + nu) * (lam * a + 2.0 * mu * part * h_e)
+                - nu * sum_h * (lam * c + 2.0 * mu * part)) / E + eps_part * extended
+        return np.sum(eps_part * h_e, axis=1), grad
+
+    num_t, d_num_t = numerator((s > 0.0).astype(float))
+    num_c, d_num_c = numerator((s < 0.0).astype(float))
+    total = num_t + num_c
+    ok = (np.sum(h_e * h_e, axis=1) > 0.0) & (total > 0.0)
+    safe = np.where(ok, total, 1.0)
+    raw = num_t / safe
+    free = ok & (raw > 0.0) & (raw < 1.0)
+    grad = (d_num_t * safe[:, None] - num_t[:, None] * (d_num_t + d_num_c)) / safe[:, None] ** 2
+    return np.where(free[:, None], grad, 0.0)
+
+
+def _curve_slope(kappa: np.ndarray, kappa0: float, A: float, B: float,
+                 cap: float) -> tuple[np.ndarray, np.ndarray]:
+    """A damage curve clipped to [0, cap] as :func:`damage` clips it, and its slope in κ:
+    the slope as κ grows (at κ0 itself that of the curve leaving zero, where it rises;
+    zero below κ0 and where the clip holds it)."""
+    raw = damage_function(kappa, kappa0, A, B)
+    k = np.maximum(kappa, kappa0)
+    slope = kappa0 * (1.0 - A) / k**2 + A * B * np.exp(-B * (k - kappa0))
+    rising = (raw > 0.0) | ((kappa >= kappa0) & (raw == 0.0) & (slope > 0.0))
+    inside = (kappa >= kappa0) & rising & (raw < cap)
+    return np.clip(raw, 0.0, cap), np.where(inside, slope, 0.0)
+
+
+def damage_tangents(eps: np.ndarray, committed: MazarsState, params: MazarsParameters,
+                    state: str, eps_driving: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The consistent tangent of :func:`update` in closed form.
+
+    ``D = max(D_n, clip(alpha_t^beta D_t(κ) + alpha_c^beta D_c(κ)))`` with
+    ``κ = max(κ_n, ε̄)`` is an isotropic function of the strain, so its gradient is
+    ``sum_i dD/de_i n_i ⊗ n_i`` over the principal strains ``e_i`` and directions ``n_i``;
+    ``dD/de_i`` comes from the weights' gradient (:func:`_weight_gradient`, with
+    dα/dε, which an approximate tangent that drops it gets 10-50 % wrong in mixed states)
+    and, where κ grows with the local strain, from ``dε̃/de_i = <e_i>+ / ε̃``. At the
+    damage front (ε̄ within 2e-6 κ0 of κ_n) the loading branch is taken, as
+    :func:`loading_branch` does for the differences. Zero where the history or a clip
+    holds D. One principal frame per point: no extra evaluations of the law.
+
+    Args:
+        eps: Strains as given to :func:`full_strain`, (N, d, d).
+        committed: History of the last converged step.
+        params: Material constants.
+        state: One of :data:`STRAIN_STATES`.
+        eps_driving: The driving (nonlocal) strain, (N,); ``None``: the local equivalent
+            strain, which then depends on ε too.
+
+    Returns:
+        ``(dD/dε at fixed ε̄, (N, d, d); dD/dε̄ at fixed ε, (N,))``; for the local model
+        (``eps_driving=None``) the first is the whole tangent and the second is dD/dκ on
+        the loading branch.
+    """
+    p = params
+    eps3 = full_strain(eps, p.nu, state)
+    e, n = _principal_frame(eps3)
+    pos = np.maximum(e, 0.0)
+    eps_eq = np.sqrt(np.sum(pos * pos, axis=1))
+    local = eps_driving is None
+    driving = eps_eq if local else np.asarray(eps_driving, dtype=float)
+    h = 1e-6 * p.kappa0
+    history = loading_branch(committed, driving, h)
+    loading = driving > history.kappa
+    kappa = np.maximum(history.kappa, driving)
+    # The front includes the points within 2h below the threshold (where round-off leaves
+    # a band that is uniform in exact arithmetic): they load from κ0, as their neighbours
+    # just above it do; a tangent that told them apart would localise the band.
+    front = np.abs(driving - committed.kappa) <= 2 * h
+    kappa = np.where(front, np.maximum(kappa, p.kappa0), kappa)
+    d_alpha_t = _weight_gradient(e, p)
+    # The weights as update() computes them, so that "D grows here" below is decided on the
+    # very value update() compares with D_n.
+    alpha_t, alpha_c = weights(eps3, p)
+    D_t, slope_t = _curve_slope(kappa, p.kappa0, p.A_t, p.B_t, p.D_max)
+    D_c, slope_c = _curve_slope(kappa, p.kappa0, p.A_c, p.B_c, p.D_max)
+    w_t, w_c = alpha_t**p.beta, alpha_c**p.beta
+    raw = w_t * D_t + w_c * D_c
+    # d(alpha^beta)/d(alpha), finite at alpha = 0 for beta >= 1 (alpha_c = 1 - alpha_t).
+    dw_t = p.beta * np.where(alpha_t > 0.0, alpha_t, 1.0) ** (p.beta - 1.0)
+    dw_c = p.beta * np.where(alpha_c > 0.0, alpha_c, 1.0) ** (p.beta - 1.0)
+    d_kappa = np.where(loading, w_t * slope_t + w_c * slope_c, 0.0)  # dD/dκ along κ = ε̄
+    grad_e = (dw_t * D_t - dw_c * D_c)[:, None] * d_alpha_t
+    if local:
+        scale = np.divide(pos, eps_eq[:, None], out=np.zeros_like(pos),
+                          where=eps_eq[:, None] > 0)
+        grad_e += d_kappa[:, None] * scale
+    # D itself is max(D_n, clip(raw)): only where raw is the one that counts, on the side
+    # of growing κ at a loading point (the damage front, the threshold: where raw = D_n).
+    # A tie at a point that does not load (it unloads along its strain and keeps its
+    # weights, so raw = D_n to rounding) is unloading: D held, no tangent.
+    tie = 1e-12 * p.D_max
+    moves = (raw >= 0.0) & (raw < p.D_max) & (
+        (raw > history.D + tie) | (loading & (raw >= history.D - tie)))
+    grad_e = np.where(moves[:, None], grad_e, 0.0)
+    grad3 = (n * grad_e[:, None, :]) @ np.swapaxes(n, 1, 2)  # sum_k g_k n_k n_k^T
+    if state == "3d":
+        tangent = grad3
+    else:
+        tangent = grad3[:, :2, :2].copy()
+        if state == "plane_stress":
+            tangent += (-p.nu / (1.0 - p.nu) * grad3[:, 2, 2])[:, None, None] * np.eye(2)
+    return tangent, np.where(moves, d_kappa, 0.0)

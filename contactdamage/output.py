@@ -41,14 +41,15 @@ def point_fields(problem: DamageProblem) -> dict[str, np.ndarray]:
     eps = problem.strains_at_points()
     n = eps.shape[0]
     sigma = np.zeros((n, 3, 3))
+    history = problem.state.committed
     for b in problem.bodies:
         eps3 = mazars.full_strain(eps[b.points], b.params.nu, problem.hypothesis)
-        sigma[b.points] = mazars.stress(eps3, problem.committed.D[b.points], b.params)
+        sigma[b.points] = mazars.stress(eps3, history.D[b.points], b.params)
     principal = np.linalg.eigvalsh(sigma)[:, ::-1]
     dev = sigma - np.trace(sigma, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
     fields = {
-        "D": problem.committed.D, "D_t": problem.committed.D_t, "D_c": problem.committed.D_c,
-        "equivalent_strain": problem.eps_eq,
+        "D": history.D, "D_t": history.D_t, "D_c": history.D_c,
+        "equivalent_strain": problem.state.eps_eq,
         "sigma_xx": sigma[:, 0, 0], "sigma_yy": sigma[:, 1, 1], "sigma_xy": sigma[:, 0, 1],
         "sigma_zz": sigma[:, 2, 2],
         "sigma_1": principal[:, 0], "sigma_2": principal[:, 1], "sigma_3": principal[:, 2],
@@ -484,7 +485,7 @@ class ResultsWriter:
         if msh.topology.cell_name() == "quadrilateral":
             corners = corners[:, [0, 1, 3, 2]]  # tensor-product order to polygon order
         polygons = x[corners]
-        damage = self.cell_average(p.committed.D)[:num_owned]
+        damage = self.cell_average(p.state.committed.D)[:num_owned]
         polygons = self.comm.gather(polygons, root=0)
         damage = self.comm.gather(damage, root=0)
         if self.rank0:

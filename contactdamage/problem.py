@@ -3,8 +3,9 @@
 Damage lives at quadrature points. The displacement solve sees it as a frozen coefficient
 ``D`` of a Quadrature space, so the bulk residual is ``∫ (1 - D) C:ε(u) : ε(v) t dx``; the
 Mazars point law (``contactdamage.mazars``) is fed the strains evaluated at those same
-points and writes ``D`` back. The committed history (κ and D per point) is only replaced
-by :meth:`DamageProblem.commit_history` once a load step has converged.
+points and writes ``D`` back. The point history (trial and committed κ and D) is a
+:class:`~contactdamage.damage_state.DamageState`, ``problem.state``; the committed one is
+only replaced by :meth:`DamageProblem.commit_history` once a load step has converged.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from dolfinx import fem
 from dolfinx import mesh as dmesh
 
 from contactdamage import compat, contact, mazars, pairing
+from contactdamage.damage_state import DamageState
 from contactdamage.geometry import MeshData
 from contactdamage.nonlocal_ import GradientSmoother, make_regularisation
 from contactdamage.scene import COMPONENTS, ElasticParameters, Scene, SceneError, moving_contacts
@@ -86,11 +88,6 @@ class DamageProblem:
         num_points = compat.num_cells_with_ghosts(msh) * self.nq
         # The owned cells come first: their points are the first num_owned_points.
         self.num_owned_points = msh.topology.index_map(msh.topology.dim).size_local * self.nq
-        self.committed = mazars.MazarsState.initial(num_points, next(iter(self.bodies)).params)
-        for b in self.bodies:  # each body starts at its own threshold, not the first body's
-            self.committed.kappa[b.points] = b.params.kappa0
-        self.trial = self.committed.copy()
-        self.eps_eq = np.zeros(num_points)
         self.D = fem.Function(self.Q, name="D")
         # Nonlocal models drive damage by an average of eps_eq; only they get these fields.
         self.regularisation = make_regularisation(
@@ -102,9 +99,6 @@ class DamageProblem:
         # Quadrature dofmap of DOLFINx. Check it rather than trust it.
         if not np.array_equal(self.Q.dofmap.list.array, np.arange(num_points)):
             raise RuntimeError("unexpected Quadrature dof layout")
-        self.D_cap = np.empty(num_points)
-        for b in self.bodies:
-            self.D_cap[b.points] = b.params.D_max
 
         # Newton on the local model: damage follows u inside the residual, and the Jacobian
         # gets the tangent term with G = dD/dε at the points.
@@ -114,11 +108,13 @@ class DamageProblem:
         self.monolithic = self.newton and isinstance(self.regularisation, GradientSmoother)
         # Dissipation-controlled steps need the coupled Jacobian: Newton schemes only.
         self.dissipation_control = self.newton and scene.solver.path == "auto"
+        self.state = DamageState(
+            self.bodies, num_points, self.hypothesis,
+            tangents="driven" if self.monolithic else "local" if self.newton else "none",
+            kink_tolerance=scene.solver.kink_tolerance)
         if self.newton:
             tensor_space = compat.quadrature_tensor_space(msh, self.qdeg, (self.gdim, self.gdim))
             self.G = fem.Function(tensor_space)
-            self.cycling = mazars.CyclingPoints(num_points, scene.solver.kink_tolerance,
-                                                self.D_cap)
         if self.monolithic:
             self._e_committed = np.zeros_like(self.regularisation.field.x.array)
             self.H = fem.Function(self.Q)
@@ -235,10 +231,7 @@ class DamageProblem:
     def control_strain(self) -> np.ndarray:
         """The driving strain of the current displacement at the owned points of the bodies
         that can damage (a copy; elastic bodies and ghost cells are left out)."""
-        eps = self.strains_at_points()
-        for b in self.bodies:
-            eps3 = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
-            self.eps_eq[b.points] = mazars.equivalent_strain(eps3)
+        self.state.measure(self.strains_at_points())
         driving = self.driving_strain()
         owned = self.num_owned_points
         points = [b.points[b.points < owned] for b in self.bodies
@@ -410,46 +403,31 @@ class DamageProblem:
         return values.reshape(-1, self.gdim, self.gdim)
 
     def update_damage(self) -> float:
-        """Trial damage from the committed history and the current displacement.
+        """Trial damage from the committed history and the current displacement, and
+        under a Newton scheme its tangents (:meth:`update_tangents`).
 
         Returns:
             The largest change of D at any point since the previous trial (all ranks).
         """
-        eps = self.strains_at_points()
-        previous = self.trial.D.copy()
-        strains3 = {}
-        tangent = np.zeros_like(eps) if self.newton else None
-        if self.monolithic:
-            slope, strain_tangent = np.zeros(len(eps)), np.zeros_like(eps)
-        for b in self.bodies:
-            strains3[b.name] = mazars.full_strain(eps[b.points], b.params.nu, self.hypothesis)
-            self.eps_eq[b.points] = mazars.equivalent_strain(strains3[b.name])
-        driving = self.driving_strain()
-        for b in self.bodies:
-            committed = _take(self.committed, b.points)
-            new = mazars.update(strains3[b.name], committed, b.params,
-                                eps_driving=driving[b.points])
-            _put(self.trial, b.points, new)
-            if self.monolithic:
-                tangent[b.points], slope[b.points] = mazars.driven_damage_tangents(
-                    eps[b.points], committed, b.params, self.hypothesis, driving[b.points])
-                strain_tangent[b.points] = mazars.equivalent_strain_tangent(
-                    eps[b.points], b.params.nu, self.hypothesis)
-            elif self.newton:
-                tangent[b.points] = mazars.damage_tangent(eps[b.points], committed, b.params,
-                                                          self.hypothesis)
+        st = self.state
+        st.measure(self.strains_at_points())
+        change = st.update(self.driving_strain())
+        self.D.x.array[:] = st.trial.D
         if self.newton:
-            held = self.cycling.hold(self.trial, self.committed)
-            tangent[held] = 0.0
-            if self.monolithic:
-                slope[held] = 0.0
-            self.G.x.array[:] = tangent.ravel()
+            # At once, not when the Jacobian is next assembled: every residual's Dirichlet
+            # lifting (assemble_residual) assembles the Jacobian form too.
+            self.update_tangents()
+        return self.comm.allreduce(change, op=MPI.MAX)
+
+    def update_tangents(self) -> None:
+        """The damage tangents ``G`` (and ``H``, ``N``) of the last :meth:`update_damage`."""
+        st = self.state
+        if not st.update_tangents():
+            return
+        self.G.x.array[:] = st.G.ravel()
         if self.monolithic:
-            self.H.x.array[:] = slope
-            self.N.x.array[:] = strain_tangent.ravel()
-        self.D.x.array[:] = self.trial.D
-        local = float(np.max(np.abs(self.trial.D - previous), initial=0.0))
-        return self.comm.allreduce(local, op=MPI.MAX)
+            self.H.x.array[:] = st.H
+            self.N.x.array[:] = st.N.ravel()
 
     def begin_step(self, lam: float, target: float) -> None:
         """A step from load factor ``lam`` to ``target`` starts: a frictional obstacle that
@@ -458,8 +436,7 @@ class DamageProblem:
         of the damage law yet."""
         if self.contact is not None:
             self.contact.friction.predict(lam, target)
-        if self.newton:
-            self.cycling.reset()
+        self.state.begin_step()
 
     def held_points(self) -> tuple[int, float]:
         """The points held at a kink of the damage law (all ranks, owned points), and the
@@ -467,19 +444,20 @@ class DamageProblem:
         :class:`mazars.CyclingPoints`), at the last damage update."""
         if not self.newton:
             return 0, 0.0
-        held = self.cycling.held[:self.num_owned_points]
+        cycling = self.state.cycling
+        held = cycling.held[:self.num_owned_points]
         count = self.comm.allreduce(int(held.sum()), op=MPI.SUM)
-        return count, self.comm.allreduce(self.cycling.gap(), op=MPI.MAX)
+        return count, self.comm.allreduce(cycling.gap(), op=MPI.MAX)
 
     def settle_held_points(self) -> None:
         """After a converged solve: hold the held points at what their law gives there."""
-        self.cycling.settle(self.committed)
+        self.state.settle()
 
     def driving_strain(self) -> np.ndarray:
         """The strain that drives damage: eps_eq itself, or its nonlocal average."""
         if self.regularisation is None:
-            return self.eps_eq
-        self._eps_eq_q.x.array[:] = self.eps_eq
+            return self.state.eps_eq
+        self._eps_eq_q.x.array[:] = self.state.eps_eq
         if self.monolithic:  # eps_bar is an unknown of Newton: evaluate it, do not solve
             self.nonlocal_strain.x.array[:] = self.regularisation.at_quadrature_points()
         else:
@@ -495,9 +473,9 @@ class DamageProblem:
 
     def commit_history(self) -> None:
         """Accept the trial state as the history of the converged step."""
-        self.committed = self.trial.copy()
+        self.state.commit()
         if self.dissipation_control:
-            self.D_committed.x.array[:] = self.committed.D
+            self.D_committed.x.array[:] = self.state.committed.D
         if self.monolithic:
             self._e_committed = self.regularisation.field.x.array.copy()
         if self.contact is not None:
@@ -507,8 +485,8 @@ class DamageProblem:
 
     def restore_history(self) -> None:
         """Drop the trial state (a step is being retried)."""
-        self.trial = self.committed.copy()
-        self.D.x.array[:] = self.trial.D
+        self.state.restore()
+        self.D.x.array[:] = self.state.trial.D
         if self.monolithic:
             self.regularisation.field.x.array[:] = self._e_committed
 
@@ -530,17 +508,12 @@ class DamageProblem:
         """Hand the committed state (after :meth:`commit_history`; u is the stepper's) to a
         :class:`~contactdamage.checkpoint.StateWriter`, or take it up from a
         :class:`~contactdamage.checkpoint.StateReader` (u already set)."""
-        for name in ("kappa", "D", "D_t", "D_c"):
-            store.points(name, getattr(self.committed, name))
-        store.points("eps_eq", self.eps_eq)
+        self.state.exchange_state(store)
         if self.regularisation is not None:
             store.points("nonlocal_strain", self.nonlocal_strain.x.array)
             field = getattr(self.regularisation, "field", None)
             if field is not None:  # the gradient smoother's field: the next solve's guess
                 store.function("regularisation_field", field)
-        if self.newton:
-            for name, values in self.cycling.history().items():
-                store.points(f"cycling_{name}", values)
         for name, c in (("contact", self.contact), ("pairing", self.pairing)):
             if c is not None:
                 c.friction.exchange_state(store, f"{name}_")
@@ -548,7 +521,7 @@ class DamageProblem:
             return
         # What follows from the committed state, as commit_history leaves it.
         if self.dissipation_control:
-            self.D_committed.x.array[:] = self.committed.D
+            self.D_committed.x.array[:] = self.state.committed.D
         if self.monolithic:
             self._e_committed = self.regularisation.field.x.array.copy()
         self.restore_history()  # the trial state and D from it
@@ -684,15 +657,3 @@ class DamageProblem:
         """Global number of displacement dofs."""
         im = self.V.dofmap.index_map
         return im.size_global * self.V.dofmap.index_map_bs
-
-
-def _take(state: mazars.MazarsState, idx: np.ndarray) -> mazars.MazarsState:
-    return mazars.MazarsState(kappa=state.kappa[idx], D=state.D[idx],
-                              D_t=state.D_t[idx], D_c=state.D_c[idx])
-
-
-def _put(state: mazars.MazarsState, idx: np.ndarray, values: mazars.MazarsState) -> None:
-    state.kappa[idx] = values.kappa
-    state.D[idx] = values.D
-    state.D_t[idx] = values.D_t
-    state.D_c[idx] = values.D_c

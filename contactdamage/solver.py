@@ -994,8 +994,8 @@ class DamageFixedPoint:
 
     def _gap(self, snes, x, f) -> None:
         p = self.problem
-        lower = p.committed.D[: self.owned]
-        frozen = np.clip(x.array_r, lower, p.D_cap[: self.owned])
+        lower = p.state.committed.D[: self.owned]
+        frozen = np.clip(x.array_r, lower, p.state.cap[: self.owned])
         p.D.x.array[: self.owned] = frozen
         compat.scatter_forward(p.D)
         self.snes_iterations += self.displacement.solve()
@@ -1003,7 +1003,7 @@ class DamageFixedPoint:
         p.update_damage()  # Φ: writes the trial damage into p.D
         # The gap is taken from x itself, not from its projection: outside the bounds F then
         # still grows with x, and Anderson is pulled back instead of drifting where F is flat.
-        f.array = x.array_r - p.trial.D[: self.owned]
+        f.array = x.array_r - p.state.trial.D[: self.owned]
         local = float(np.max(np.abs(f.array_r), initial=0.0))
         self.change = p.comm.allreduce(local, op=MPI.MAX)
         self.changes.append(self.change)

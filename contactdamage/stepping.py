@@ -325,7 +325,7 @@ class LoadPath:
             return ""
         if (not self.controlled and self.arc is not None and not isinstance(failure, CoarseStep)
                 and (self.elastic_at != self.lam or self.cuts_in_a_row > self.elastic_cuts)
-                and p.largest(p.committed.D) > 1e-9):
+                and p.largest(p.state.committed.D) > 1e-9):
             # The peak, or a snap-back: let the dissipation drive the step instead.
             self.dtau = self.dtau_nominal = max(0.5 * self.dtau_increment,
                                                 1e-3 * self.dissipated, 1e-12)
@@ -355,11 +355,23 @@ class LoadPath:
     def jumped(self, stored: float) -> bool:
         """Whether the converged step jumped across a snap-back (it released half the
         energy ``stored`` at its start or more through damage: a far branch, not a step
-        along the path); dissipation control then takes the step again."""
+        along the path); dissipation control then takes the step again.
+
+        Raises:
+            StepFailure: It jumped where dissipation control has just found nothing to
+                dissipate: the load step is cut instead.
+        """
         self._step_dissipation = self.problem.step_dissipation() if self.arc is not None else 0.0
         if (self.controlled or self.arc is None or stored <= 0
                 or self._step_dissipation <= JUMP_FRACTION * stored):
             return False
+        if self.elastic_at == self.lam and self.cuts_in_a_row <= self.elastic_cuts:
+            # Dissipation control found nothing to dissipate from here: handing the step
+            # back to it would go round in circles; cut the load step instead (failed()).
+            raise StepFailure(f"the step to load factor {self.target:.6g} jumped across a "
+                              f"snap-back ({self._step_dissipation:.4g} J/m dissipated of "
+                              f"the {stored:.4g} stored), and dissipation control found "
+                              "nothing to dissipate from its start")
         self.dtau = self.dtau_nominal = ARC_FRACTION * stored
         self.log(f"  the step to load factor {self.target:.6g} dissipated "
                  f"{self._step_dissipation:.4g} J/m of the {stored:.4g} stored: dissipation "
@@ -597,6 +609,7 @@ class Stepper:
                 try:
                     iterations, snes_its = path.solve()
                     self._check_step_size()
+                    jumped = path.jumped(self.balance.stored)
                 except StepFailure as failure:
                     self._restore()
                     stop = path.failed(failure, self.history)
@@ -605,7 +618,7 @@ class Stepper:
                         result.reason = stop
                         break
                     continue
-                if path.jumped(self.balance.stored):
+                if jumped:
                     self._restore()
                     continue
                 p.commit_history()
@@ -648,7 +661,7 @@ class Stepper:
         """The history row of a converged, committed step (collective)."""
         p = self.problem
         disp, force = p.load_point()
-        d_max = p.comm.allreduce(float(np.max(p.committed.D, initial=0.0)), op=MPI.MAX)
+        d_max = p.comm.allreduce(float(np.max(p.state.committed.D, initial=0.0)), op=MPI.MAX)
         e = self.balance.record()
         held, gap = p.held_points()
         return StepRecord(self.path.step, self.path.lam, disp, force, iterations, snes_its,

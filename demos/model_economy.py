@@ -74,7 +74,7 @@ def measure(label: str, spec: str, overrides: list[str], comm) -> dict:
     start = time.perf_counter()
     result = run_steps(problem, lambda record: None, log=lambda line: None)
     run_time = time.perf_counter() - start
-    d_max = comm.allreduce(float(problem.committed.D.max(initial=0.0)), op=MPI.MAX)
+    d_max = comm.allreduce(float(problem.state.committed.D.max(initial=0.0)), op=MPI.MAX)
     problem.destroy()
     row.update(first_build_s=first, build_s=warm, run_steps=len(result.history),
                run_s=run_time, converged=result.converged, D_max=d_max,

@@ -186,7 +186,7 @@ def test_cell_field_of_a_written_run_matches_the_problem(shared_tmp):
     x = compat.geometry_dofmap(problem.mesh)
     centroids = problem.mesh.geometry.x[x[:, :3]][:, :, :2].mean(axis=1)
     target = centroids[:, 0] + 2 * centroids[:, 1]
-    problem.committed.D[:] = np.repeat(target, problem.nq)
+    problem.state.committed.D[:] = np.repeat(target, problem.nq)
     writer = ResultsWriter(shared_tmp / "run", problem)
     writer.write_step(StepRecord(step=1, load_factor=0.5, displacement=0.0, force=0.0,
                                  staggered_iterations=1, snes_iterations=1, D_max=0.0,

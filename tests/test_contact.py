@@ -159,7 +159,7 @@ def test_block_pressed_on_plane_has_uniform_pressure(method, degree):
                    "solver.damage_tolerance=1e-12", "solver.residual_tolerance=1e-10"])
     problem = solved(scene)
     pressure, gap = _base_values(problem)
-    D = problem.comm.allreduce(float(np.max(problem.committed.D)), op=MPI.MAX)
+    D = problem.comm.allreduce(float(np.max(problem.state.committed.D)), op=MPI.MAX)
     assert 0.05 < D < 0.9
     np.testing.assert_allclose(pressure, q, rtol=1e-8)
     k = scene.contacts[0].gamma * scene.materials["block"].E / (0.25 * math.sqrt(2))

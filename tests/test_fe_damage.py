@@ -113,7 +113,7 @@ def test_elastic_patch_test_is_exact(hypothesis, degree, cell):
     exact = np.column_stack([eps_xx * x[:, 0], eps_yy * x[:, 1]]).ravel()
     u = problem.u.x.array
     np.testing.assert_allclose(u, exact, rtol=0, atol=1e-10 * abs(eps_yy))
-    assert float(np.max(problem.committed.D)) == 0.0
+    assert float(np.max(problem.state.committed.D)) == 0.0
 
 
 def _check_failed_run(out, reason: str, expected_rows: int) -> None:

@@ -526,25 +526,60 @@ def test_damage_tangent_against_closed_form():
     """Biaxial plane-strain extension (ε = diag(a, b), a, b > 0): all effective stresses are
     tensile, so α_t = 1 and D = D_t(√(a² + b²)), whose gradient is written out here:
     dD/dε_xx = D_t'(κ) a/κ, dD/dε_yy = D_t'(κ) b/κ, dD/dε_xy = 0 with
-    D_t'(κ) = κ0(1 − A_t)/κ² + A_t B_t exp(−B_t(κ − κ0)). The central difference of
-    step 1e-6 κ0 has a truncation error ~ (h/κ0)² relative: 1e-7 leaves room for rounding
-    (D ~ 1 divided by 2h ~ 2e-10 gives ~1e-6 absolute on slopes ~ 1e4, i.e. 1e-10 relative)."""
+    D_t'(κ) = κ0(1 − A_t)/κ² + A_t B_t exp(−B_t(κ − κ0)). The tangent is in closed form
+    too: the two agree to rounding (1e-12); the central differences of step 1e-6 κ0 to
+    their truncation error ~ (h/κ0)² and rounding (D ~ 1 over 2h ~ 2e-10: ~1e-6 absolute
+    on slopes ~ 1e4, 1e-10 relative), within 1e-7."""
     p = TENSION
     rng = np.random.default_rng(7)
     a, b = rng.uniform(1.2e-4, 6e-4, size=(2, 50))
     eps = np.zeros((50, 2, 2))
     eps[:, 0, 0], eps[:, 1, 1] = a, b
     committed = MazarsState.initial(50, p)
-    tangent = damage_tangent(eps, committed, p, "plane_strain")
     kappa = np.hypot(a, b)
     slope = p.kappa0 * (1 - p.A_t) / kappa**2 + p.A_t * p.B_t * np.exp(-p.B_t * (kappa - p.kappa0))
-    np.testing.assert_allclose(tangent[:, 0, 0], slope * a / kappa, rtol=1e-7)
-    np.testing.assert_allclose(tangent[:, 1, 1], slope * b / kappa, rtol=1e-7)
-    np.testing.assert_allclose(tangent[:, 0, 1], 0.0, atol=1e-7 * slope.max())
+    for tangent, rtol in ((damage_tangent(eps, committed, p, "plane_strain"), 1e-12),
+                          (mazars.damage_tangents_by_differences(
+                              eps, committed, p, "plane_strain")[0], 1e-7)):
+        np.testing.assert_allclose(tangent[:, 0, 0], slope * a / kappa, rtol=rtol)
+        np.testing.assert_allclose(tangent[:, 1, 1], slope * b / kappa, rtol=rtol)
+        np.testing.assert_allclose(tangent[:, 0, 1], 0.0, atol=rtol * slope.max())
     # Below the threshold, or where the history holds D, the tangent vanishes.
     held = MazarsState(kappa=2 * kappa, D=np.full(50, 0.99), D_t=np.full(50, 0.99),
                        D_c=np.zeros(50))
     assert np.all(damage_tangent(eps, held, p, "plane_strain") == 0.0)
+
+
+@pytest.mark.parametrize("state", ["plane_strain", "plane_stress"])
+@pytest.mark.parametrize("name", ["COMPRESSION", "TENSION"])
+def test_closed_form_tangents_are_the_differences_of_the_update(name, state):
+    """Mixed tension-compression states (random strains of a few κ0) from a virgin and from
+    an unrelated damaged history (loading, unloading and weight changes at fixed κ all
+    occur): the closed-form dD/dε (local model) and dD/dε, dD/dε̄ (a driving strain 0.5 to
+    1.5 times the local one) equal the central differences of the whole update within
+    1e-7 of the largest slope (their truncation and rounding error, see above; measured:
+    6e-10). Only the kinks are left out: a central difference across D = max(D_n, ...) or
+    a clip gives half the slope there (none of these random points sits on one)."""
+    p = getattr(mazars, name)
+    rng = np.random.default_rng(11)
+
+    def strains(n):
+        e = rng.normal(size=(n, 2, 2)) * 3 * p.kappa0
+        return 0.5 * (e + np.swapaxes(e, 1, 2))
+
+    eps = strains(3000)
+    damaged = mazars.update(full_strain(strains(3000), p.nu, state),
+                            MazarsState.initial(3000, p), p)
+    eps_eq = mazars.equivalent_strain(full_strain(eps, p.nu, state))
+    for history in (MazarsState.initial(3000, p), damaged):
+        for driving in (None, eps_eq * rng.uniform(0.5, 1.5, 3000)):
+            G, H = mazars.damage_tangents(eps, history, p, state, driving)
+            G_fd, H_fd = mazars.damage_tangents_by_differences(eps, history, p, state,
+                                                               driving)
+            assert np.abs(G_fd).max() > 0
+            assert np.abs(G - G_fd).max() <= 1e-7 * np.abs(G_fd).max()
+            if driving is not None:
+                assert np.abs(H - H_fd).max() <= 1e-7 * np.abs(H_fd).max()
 
 
 def _central(function, eps, h):

@@ -102,7 +102,8 @@ def test_monolithic_jacobian_matches_finite_differences():
         m = found["solver"]
         problem.set_load(record.load_factor + 0.01)
         m.solve()
-        assert problem.largest(problem.trial.D - problem.committed.D) > 1e-3  # it softens
+        state = problem.state
+        assert problem.largest(state.trial.D - state.committed.D) > 1e-3  # it softens
         x = m.state_vector()
         held = np.concatenate([bc.dof_indices()[0] for bc in problem.bcs])
         rng = np.random.default_rng(1)
@@ -279,11 +280,12 @@ def test_frictional_base_block_follows_its_softening(shared_tmp):
     """The built-in block on a frictional base, as a user runs it: Newton with
     dissipation-controlled steps follows the softening through its snap-backs (the
     shortening goes back) to the end of the travel, where the force is a few per cent of
-    its peak (measured 2.4 %). Points held at a kink of the damage law stay within
+    its peak (measured 1.9 %). Points held at a kink of the damage law stay within
     solver.kink_tolerance of their law. The energy balance holds to 1 % of the external
-    work at every step (a jump breaks it by 0.2 to 4.5): measured 7.0e-3 at worst over the
-    379 steps that the scene's solver.energy_tolerance = 0.01 sizes (1.9e-2 over 143 steps
-    without it); the bound is tol / (1 - tol) of the bulk's part (docs/solver.md).
+    work at every step (a jump breaks it by 0.2 to 4.5): measured 7.9e-3 at worst over the
+    125 steps that the scene's solver.energy_tolerance = 0.01 sizes (7.0e-3 over 379 steps
+    with the finite-difference tangent of before, 1.9e-2 over 143 steps without the
+    tolerance); the bound is tol / (1 - tol) of the bulk's part (docs/solver.md).
 
     Serial only: on 2 ranks the first dissipation-controlled step already lands elsewhere
     within its tolerances (load factor 0.31167 against 0.31176, D_max 0.355 against

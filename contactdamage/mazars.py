@@ -557,9 +557,15 @@ def driven_damage_tangents(eps: np.ndarray, committed: MazarsState, params: Maza
                            state: str, eps_driving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The two partial derivatives of :func:`update` when a nonlocal strain ε̄ drives κ:
     ``(dD/dε at fixed ε̄, (N, d, d); dD/dε̄ at fixed ε, (N,))``, which the coupled
-    (monolithic) Newton of the gradient model needs; the closed form of
-    :func:`damage_tangents`."""
-    return damage_tangents(eps, committed, params, state, eps_driving)
+    (monolithic) Newton of the gradient model needs.
+
+    Central differences (:func:`damage_tangents_by_differences`), not the closed form of
+    :func:`damage_tangents` that the local model's Newton uses: with the closed form the
+    punch 1.5 mm deep stopped at 0.48 of its travel (a dissipation-controlled Newton whose
+    residual stalled at 49 N), where the differences take it to the end
+    (docs/stability.md, section 12).
+    """
+    return damage_tangents_by_differences(eps, committed, params, state, eps_driving)
 
 
 def damage_tangents_by_differences(eps: np.ndarray, committed: MazarsState,

@@ -3,8 +3,7 @@ out, trial against committed.
 
 :class:`DamageState` is the one place the point history lives (the ``QuadratureMap`` pattern
 of dolfinx_materials): the finite-element problem evaluates the strains at the points and
-hands them in, and reads back the damage and, under a Newton scheme, its tangents
-(:meth:`DamageState.update_tangents`, after :meth:`DamageState.update`). A load
+hands them in, and reads back the damage and, under a Newton scheme, its tangents. A load
 step works on the trial state; :meth:`DamageState.commit` accepts it once the step has
 converged, :meth:`DamageState.restore` drops it when the step is retried. Free of DOLFINx:
 its arrays are indexed by point, cell-major (cell ``c``, point ``q`` at ``c * nq + q``).
@@ -49,7 +48,7 @@ class DamageState:
         eps_eq: The local equivalent strain at the last :meth:`measure`.
         cap: The largest damage at each point (its body's ``D_max``).
         cycling: The points held at a kink of the damage law (Newton schemes), else None.
-        G: dD/dε at fixed driving strain, (N, d, d), at the last :meth:`tangents` (Newton
+        G: dD/dε at fixed driving strain, (N, d, d), at the last :meth:`update` (Newton
             schemes), else None.
         H: dD/dε̄ at fixed ε, (N,) (the monolithic Newton), else None.
         N: dε̃/dε, (N, d, d) (the monolithic Newton), else None.
@@ -74,9 +73,6 @@ class DamageState:
         self.G = self.H = self.N = None
         self._eps: np.ndarray | None = None
         self._strains3: dict[str, np.ndarray] = {}
-        self._driving: np.ndarray | None = None
-        self._held = np.zeros(num_points, dtype=bool)
-        self._fresh = False  # the tangents are those of the last update
 
     def measure(self, eps: np.ndarray) -> np.ndarray:
         """Take the strains at the points, (N, d, d); returns the local equivalent strain
@@ -89,7 +85,8 @@ class DamageState:
         return self.eps_eq
 
     def update(self, driving: np.ndarray | None = None) -> float:
-        """The trial state from the committed history and the strains of :meth:`measure`.
+        """The trial state from the committed history and the strains of :meth:`measure`,
+        and the tangents the scheme needs (zero at the points held at a kink).
 
         Args:
             driving: The strain that drives κ at each point: ``eps_eq`` (the local model,
@@ -98,43 +95,31 @@ class DamageState:
         Returns:
             The largest change of the trial D at any point of this rank.
         """
+        eps = self._eps
         driving = self.eps_eq if driving is None else driving
         previous = self.trial.D.copy()
-        for b in self.bodies:
-            self.trial.put(b.points, mazars.update(
-                self._strains3[b.name], self.committed.take(b.points), b.params,
-                eps_driving=driving[b.points]))
-        if self.cycling is not None:
-            self._held = self.cycling.hold(self.trial, self.committed).copy()
-        self._driving = driving.copy() if driving is not self.eps_eq else None
-        self._fresh = False
-        return float(np.max(np.abs(self.trial.D - previous), initial=0.0))
-
-    def update_tangents(self) -> bool:
-        """The tangents ``G`` (and ``H``, ``N``) at the last :meth:`update`: zero at the
-        points held at a kink. Returns whether they were computed anew (False: they are the
-        last update's already, or the scheme needs none)."""
-        if self.tangents == "none" or self._fresh or self._eps is None:
-            return False  # (before the first update the problem's tangents are zero)
-        eps = self._eps
-        self.G = np.zeros_like(eps)
+        if self.tangents != "none":
+            self.G = np.zeros_like(eps)
         if self.tangents == "driven":
             self.H, self.N = np.zeros(len(eps)), np.zeros_like(eps)
         for b in self.bodies:
             committed, e = self.committed.take(b.points), eps[b.points]
+            self.trial.put(b.points, mazars.update(self._strains3[b.name], committed, b.params,
+                                                   eps_driving=driving[b.points]))
             if self.tangents == "driven":
                 self.G[b.points], self.H[b.points] = mazars.driven_damage_tangents(
-                    e, committed, b.params, self.hypothesis, self._driving[b.points])
+                    e, committed, b.params, self.hypothesis, driving[b.points])
                 self.N[b.points] = mazars.equivalent_strain_tangent(e, b.params.nu,
                                                                     self.hypothesis)
-            else:
+            elif self.tangents == "local":
                 self.G[b.points] = mazars.damage_tangent(e, committed, b.params,
                                                          self.hypothesis)
-        self.G[self._held] = 0.0
-        if self.H is not None:
-            self.H[self._held] = 0.0
-        self._fresh = True
-        return True
+        if self.cycling is not None:
+            held = self.cycling.hold(self.trial, self.committed)
+            self.G[held] = 0.0
+            if self.H is not None:
+                self.H[held] = 0.0
+        return float(np.max(np.abs(self.trial.D - previous), initial=0.0))
 
     def commit(self) -> None:
         """Accept the trial state as the history of the converged step."""

@@ -201,6 +201,12 @@ def principal_strains(eps3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return values, vectors
 
 
+def _plane(eps3: np.ndarray) -> bool:
+    """Whether every strain (N, 3, 3) is a plane one (no xz, yz shear: what
+    :func:`full_strain` builds), whose principal values have a closed form."""
+    return not (np.any(eps3[:, :2, 2]) or np.any(eps3[:, 2, :2]))
+
+
 def _principal_values(eps3: np.ndarray) -> np.ndarray:
     """Principal strains (N, 3), ascending: all the scalar law needs.
 
@@ -209,7 +215,7 @@ def _principal_values(eps3: np.ndarray) -> np.ndarray:
     the batched ``eigvalsh`` that any other strain gets (measured at 1e5 points).
     """
     eps3 = _as_batch(eps3, 3, "eps3")
-    if np.any(eps3[:, :2, 2]) or np.any(eps3[:, 2, :2]):
+    if not _plane(eps3):
         return np.linalg.eigvalsh(_sym(eps3))
     a, b, zz = eps3[:, 0, 0], eps3[:, 1, 1], eps3[:, 2, 2]
     mean = 0.5 * (a + b)
@@ -593,16 +599,16 @@ def damage_tangents_by_differences(eps: np.ndarray, committed: MazarsState,
     """
     h = 1e-6 * params.kappa0 if step is None else step
     eps3 = full_strain(eps, params.nu, state)
-    if eps_driving is None:
-        history = loading_branch(committed, equivalent_strain(eps3), h)
-        tangent = _strain_derivative(
-            lambda e: update(full_strain(e, params.nu, state), history, params).D, eps, h)
-        return tangent, np.zeros(len(eps))
-    eps_driving = np.asarray(eps_driving, dtype=float)
-    history = loading_branch(committed, eps_driving, h)
+    if eps_driving is not None:
+        eps_driving = np.asarray(eps_driving, dtype=float)
+    # update() takes the local equivalent strain where eps_driving is None.
+    history = loading_branch(committed, equivalent_strain(eps3) if eps_driving is None
+                             else eps_driving, h)
     tangent = _strain_derivative(
         lambda e: update(full_strain(e, params.nu, state), history, params, eps_driving).D,
         eps, h)
+    if eps_driving is None:
+        return tangent, np.zeros(len(eps))
     plus = update(eps3, history, params, eps_driving + h).D
     minus = update(eps3, history, params, eps_driving - h).D
     return tangent, (plus - minus) / (2 * h)
@@ -641,7 +647,13 @@ def equivalent_strain_tangent(eps: np.ndarray, nu: float, state: str) -> np.ndar
     pos = np.maximum(values, 0.0)
     norm = np.sqrt(np.sum(pos * pos, axis=1))
     scale = np.divide(pos, norm[:, None], out=np.zeros_like(pos), where=norm[:, None] > 0)
-    grad3 = np.einsum("nk,nik,njk->nij", scale, vectors, vectors)
+    return _in_plane(np.einsum("nk,nik,njk->nij", scale, vectors, vectors), nu, state)
+
+
+def _in_plane(grad3: np.ndarray, nu: float, state: str) -> np.ndarray:
+    """A gradient with respect to the full strain (N, 3, 3), as a gradient with respect to
+    the strain given to :func:`full_strain`: its in-plane block, to which plane stress
+    adds the share of ``eps_zz = -nu / (1 - nu) tr eps``."""
     if state == "3d":
         return grad3
     grad = grad3[:, :2, :2].copy()
@@ -681,7 +693,7 @@ def _principal_frame(eps3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     strain gets the batched ``eigh``.
     """
     eps3 = _as_batch(eps3, 3, "eps3")
-    if np.any(eps3[:, :2, 2]) or np.any(eps3[:, 2, :2]):
+    if not _plane(eps3):
         return principal_strains(eps3)
     a, b = eps3[:, 0, 0], eps3[:, 1, 1]
     c = 0.5 * (eps3[:, 0, 1] + eps3[:, 1, 0])
@@ -814,10 +826,4 @@ def damage_tangents(eps: np.ndarray, committed: MazarsState, params: MazarsParam
         (raw > history.D + tie) | (loading & (raw >= history.D - tie)))
     grad_e = np.where(moves[:, None], grad_e, 0.0)
     grad3 = (n * grad_e[:, None, :]) @ np.swapaxes(n, 1, 2)  # sum_k g_k n_k n_k^T
-    if state == "3d":
-        tangent = grad3
-    else:
-        tangent = grad3[:, :2, :2].copy()
-        if state == "plane_stress":
-            tangent += (-p.nu / (1.0 - p.nu) * grad3[:, 2, 2])[:, None, None] * np.eye(2)
-    return tangent, np.where(moves, d_kappa, 0.0)
+    return _in_plane(grad3, p.nu, state), np.where(moves, d_kappa, 0.0)

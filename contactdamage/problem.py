@@ -404,7 +404,7 @@ class DamageProblem:
 
     def update_damage(self) -> float:
         """Trial damage from the committed history and the current displacement, and
-        under a Newton scheme its tangents (:meth:`update_tangents`).
+        under a Newton scheme its tangents in ``G`` (and ``H``, ``N``).
 
         Returns:
             The largest change of D at any point since the previous trial (all ranks).
@@ -413,21 +413,14 @@ class DamageProblem:
         st.measure(self.strains_at_points())
         change = st.update(self.driving_strain())
         self.D.x.array[:] = st.trial.D
+        # With every update, not when the Jacobian is next assembled: every residual's
+        # Dirichlet lifting (assemble_residual) assembles the Jacobian form too.
         if self.newton:
-            # At once, not when the Jacobian is next assembled: every residual's Dirichlet
-            # lifting (assemble_residual) assembles the Jacobian form too.
-            self.update_tangents()
-        return self.comm.allreduce(change, op=MPI.MAX)
-
-    def update_tangents(self) -> None:
-        """The damage tangents ``G`` (and ``H``, ``N``) of the last :meth:`update_damage`."""
-        st = self.state
-        if not st.update_tangents():
-            return
-        self.G.x.array[:] = st.G.ravel()
+            self.G.x.array[:] = st.G.ravel()
         if self.monolithic:
             self.H.x.array[:] = st.H
             self.N.x.array[:] = st.N.ravel()
+        return self.comm.allreduce(change, op=MPI.MAX)
 
     def begin_step(self, lam: float, target: float) -> None:
         """A step from load factor ``lam`` to ``target`` starts: a frictional obstacle that

@@ -19,8 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mpi4py import MPI
-
 from contactdamage import compat, linear
 from contactdamage.energy import EnergyBalance
 from contactdamage.problem import DamageProblem
@@ -137,9 +135,10 @@ def _limit_point(history: list[StepRecord]) -> str:
             f"{(peak - lam[-1]) / lam[-1]:.1e} above the last one")
 
 
-def _limit_point_hint(history: list[StepRecord]) -> str:
-    """A hint for a load-controlled run that stops at a limit point of its load."""
-    why = _limit_point(history)
+def _limit_point_hint(history: list[StepRecord], why: str | None = None) -> str:
+    """A hint for a load-controlled run that stops at a limit point of its load (``why``:
+    :func:`_limit_point` of ``history``, if the caller has it already)."""
+    why = _limit_point(history) if why is None else why
     if not why:
         return ""
     return (f"; {why}: the load is at its limit point near load factor "
@@ -331,10 +330,11 @@ class LoadPath:
                                                 1e-3 * self.dissipated, 1e-12)
             self.log(f"  {failure}; dissipation control from here, {self.dtau:.4g} J/m a step")
             return ""
-        if not self.controlled and self.force_load and _limit_point(history):
+        limit = _limit_point(history) if not self.controlled and self.force_load else ""
+        if limit:
             # Cutting would only creep up to a load the scene cannot pass.
             return (f"load step from load factor {self.lam:.6g} failed: {failure}"
-                    f"{_limit_point_hint(history)}")
+                    f"{_limit_point_hint(history, limit)}")
         self.cuts_in_a_row += 1
         size = (self.dtau / max(self.dtau_increment, self.dtau) if self.controlled
                 else self.dlam / self.nominal)
@@ -661,7 +661,7 @@ class Stepper:
         """The history row of a converged, committed step (collective)."""
         p = self.problem
         disp, force = p.load_point()
-        d_max = p.comm.allreduce(float(np.max(p.state.committed.D, initial=0.0)), op=MPI.MAX)
+        d_max = p.largest(p.state.committed.D)
         e = self.balance.record()
         held, gap = p.held_points()
         return StepRecord(self.path.step, self.path.lam, disp, force, iterations, snes_its,

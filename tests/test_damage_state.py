@@ -66,8 +66,6 @@ def test_newton_tangents_are_the_point_laws_and_vanish_at_held_points():
     eps = _strains(3e-4)
     state.measure(eps)
     state.update()
-    assert state.G is None  # update() leaves them to update_tangents()
-    assert state.update_tangents() and not state.update_tangents()  # then kept
     for b in bodies:
         expected = mazars.damage_tangent(eps[b.points], mazars.MazarsState.initial(3, b.params),
                                          b.params, "plane_strain")
@@ -79,7 +77,6 @@ def test_newton_tangents_are_the_point_laws_and_vanish_at_held_points():
     state.cycling.value[2] = held
     state.measure(eps)
     state.update()
-    state.update_tangents()
     assert state.trial.D[2] == held and not state.G[2].any() and state.G[0].any()
     state.begin_step()
     assert not state.cycling.held.any()
@@ -91,7 +88,6 @@ def test_driven_tangents_of_the_monolithic_newton():
     eps = _strains(3e-4)
     driving = 1.2 * state.measure(eps)
     state.update(driving)
-    state.update_tangents()
     for b in bodies:
         history = mazars.MazarsState.initial(3, b.params)
         G, H = mazars.driven_damage_tangents(eps[b.points], history, b.params, "plane_strain",

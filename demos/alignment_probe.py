@@ -93,10 +93,13 @@ def main() -> None:
     parser.add_argument("--value", type=float, default=-8.0e-4, help="final top displacement")
     parser.add_argument("--steps", type=int, default=16)
     parser.add_argument("--threshold", type=float, default=0.3)
+    parser.add_argument("--quick", action="store_true", help="mesh size 0.1 m, 8 steps")
     parser.add_argument("--out", type=Path, default=Path("results/alignment_probe"))
     parser.add_argument("--table", type=Path, default=Path("results"),
                         help="folder of the tables (make demos: docs/results)")
     args = parser.parse_args()
+    if args.quick:
+        args.mesh_size, args.steps = 0.1, 8
     comm = MPI.COMM_WORLD
     logging.disable(logging.INFO)
 

@@ -30,6 +30,7 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
 parser.add_argument("--mesh-size", type=float, help="element size (m)")
 parser.add_argument("--steps", type=int, help="number of load steps")
+parser.add_argument("--quick", action="store_true", help="mesh size 0.2 m, 10 steps")
 parser.add_argument("--out", type=Path, default=Path("results"), help="parent results folder")
 parser.add_argument("--table", type=Path, default=Path("results"),
                     help="folder of block.{csv,md} (make demos: docs/results)")
@@ -37,10 +38,10 @@ args = parser.parse_args()
 
 # The scene files hold everything; the command-line options only override them.
 overrides = []
-if args.mesh_size:
-    overrides.append(f"geometry.mesh_size={args.mesh_size}")
-if args.steps:
-    overrides.append(f"loading.steps={args.steps}")
+if args.mesh_size or args.quick:
+    overrides.append(f"geometry.mesh_size={args.mesh_size or 0.2}")
+if args.steps or args.quick:
+    overrides.append(f"loading.steps={args.steps or 10}")
 
 rows = []
 for name in args.scenes:

@@ -9,6 +9,7 @@ material's tensile strength E kappa0, and where D_t > 0.9 lies along the loaded 
 
     python demos/brazilian.py                      # a few minutes
     python demos/brazilian.py --models gradient
+    python demos/brazilian.py --quick              # the tests' coarser mesh
 """
 
 import argparse
@@ -27,14 +28,18 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--models", nargs="+", default=["local", "gradient"],
                     choices=("local", "gradient", "integral"))
 parser.add_argument("--set", action="append", default=[], help="more KEY=VALUE overrides")
+parser.add_argument("--quick", action="store_true",
+                    help="an 8 mm mesh, 0.5 mm at the strip, 15 steps (the tests' mesh)")
 parser.add_argument("--out", type=Path, default=Path("results/brazilian"))
 parser.add_argument("--table", type=Path, default=Path("results"),
                     help="folder of brazilian.{csv,md,png} (make demos: docs/results)")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
+QUICK = ["geometry.mesh_size=0.008", "geometry.fine_size=5e-4", "loading.steps=15"]
+overrides = (QUICK if args.quick else []) + args.set
 
 # Elastic: the stress along the loaded diameter (x = 0), over its central quarter.
-scene = load_scene("brazilian", args.set + [
+scene = load_scene("brazilian", overrides + [
     "materials.cylinder.elastic=true", "loading.steps=1", "output.plots=false",
     "output.profile=[1e-5, 0.0, 1e-5, 0.08]", "output.profile_points=161"])
 R, L = scene.geometry.radius, scene.model.thickness
@@ -50,7 +55,7 @@ if comm.rank == 0:
 rows, maps = [], {}
 for model in args.models:
     # Past the peak the staggered loop stalls (docs/thesis_scenes.md): 3 cuts, not 6.
-    scene = load_scene("brazilian", ["solver.max_step_cuts=3"] + args.set
+    scene = load_scene("brazilian", ["solver.max_step_cuts=3"] + overrides
                        + [f'model.regularisation="{model}"'])
     out = args.out / model
     summary = run_scene(scene, out, comm, quiet=True)

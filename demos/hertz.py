@@ -29,6 +29,7 @@ parser.add_argument("--method", choices=("penalty", "nitsche"), help="contact me
 parser.add_argument("--gamma", type=float, help="penalty / Nitsche parameter")
 parser.add_argument("--theta", type=int, choices=(1, 0, -1), help="Nitsche variant")
 parser.add_argument("--fine-size", type=float, help="element size at the contact (m)")
+parser.add_argument("--quick", action="store_true", help="element size 5e-4 m at the contact")
 parser.add_argument("--out", type=Path, default=Path("results/hertz"), help="results folder")
 args = parser.parse_args()
 
@@ -40,8 +41,8 @@ if args.gamma:
     overrides.append(f"contact.0.gamma={args.gamma}")
 if args.theta is not None:
     overrides.append(f"contact.0.theta={args.theta}")
-if args.fine_size:
-    overrides.append(f"geometry.fine_size={args.fine_size}")
+if args.fine_size or args.quick:
+    overrides.append(f"geometry.fine_size={args.fine_size or 5e-4}")
 scene = load_scene("hertz", overrides)
 comm = MPI.COMM_WORLD
 
@@ -63,6 +64,7 @@ x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
 p = np.concatenate(comm.allgather(nodes["pressure"]))
 a_fit, p0_fit = hertz.fit(x, p)
 a_edge = hertz.edge(x, p)
+force = problem.contact.force()  # collective: on every rank
 if comm.rank == 0:
     c = scene.contacts[0]
     print(f"\n{c.method} (gamma {c.gamma:g}{f', theta {c.theta}' if c.method == 'nitsche' else ''})"
@@ -72,5 +74,5 @@ if comm.rank == 0:
             ("p0 (fit)", p0, p0_fit), ("p0 (max nodal)", p0, p.max()))
     for label, exact, value in rows:
         print(f"{label:22s}{exact:12.5e}{value:12.5e}{100 * (value / exact - 1):+9.3f} %")
-    print(f"contact force {problem.contact.force():.6e} N (half of P = {P / 2:.6e} N)")
+    print(f"contact force {force:.6e} N (half of P = {P / 2:.6e} N)")
     print(f"results in {args.out}")

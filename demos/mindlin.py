@@ -63,12 +63,16 @@ def main() -> None:
     parser.add_argument("--shift", type=float, default=3.0e-4, help="tangential shift (m)")
     parser.add_argument("--fine-size", type=float, default=5e-4)
     parser.add_argument("--steps", type=int, default=8)
+    parser.add_argument("--quick", action="store_true", help="element size 1e-3 m, 4 steps")
     parser.add_argument("--set", action="append", default=[], help="more KEY=VALUE overrides")
     parser.add_argument("--profile", action="store_true",
                         help="print x, p, t_T and the analytic traction at the contact nodes")
-    parser.add_argument("--table", type=Path,
-                        help="write the steps as <TABLE>.csv and .md (e.g. docs/results/mindlin)")
+    parser.add_argument("--table", type=Path, default=Path("results/mindlin"),
+                        help="write the steps as <TABLE>.csv, .md and the profile as .png "
+                             "(make demos: docs/results/mindlin)")
     args = parser.parse_args()
+    if args.quick:
+        args.fine_size, args.steps = 1e-3, 4
 
     scene = scene_from_dict(scene_table(args))
     problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))

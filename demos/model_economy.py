@@ -11,6 +11,7 @@ scene's first two nominal load steps. Writes ``<--table>/model_economy.md`` and
 
     python demos/model_economy.py               # quick meshes, all scenes and variants
     python demos/model_economy.py --full        # the scenes' own meshes
+    python demos/model_economy.py --quick       # the built-in scenes only
     python demos/model_economy.py --scenes hertz,two_blocks --no-variants
 """
 
@@ -128,6 +129,8 @@ def main() -> None:
     parser.add_argument("--full", action="store_true", help="the scenes' own meshes")
     parser.add_argument("--scenes", default="", help="comma-separated built-in scenes (all)")
     parser.add_argument("--no-variants", action="store_true", help="the built-in scenes only")
+    parser.add_argument("--quick", action="store_true",
+                        help="the built-in scenes only, on their quick meshes")
     parser.add_argument("--table", type=Path, default=Path("results"),
                         help="folder of the tables (make demos: docs/results)")
     args = parser.parse_args()
@@ -136,7 +139,7 @@ def main() -> None:
 
     names = args.scenes.split(",") if args.scenes else list(builtin_scenes())
     cases = [(name, name, []) for name in names]
-    if not args.no_variants:
+    if not (args.no_variants or args.quick):
         cases += [v for v in VARIANTS if v[1] in names]
     rows = []
     for label, spec, extra in cases:

@@ -23,10 +23,13 @@ from contactdamage.scene import load_scene
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--levels", type=int, default=3, help="meshes h = l_c/2 ... l_c/2^levels")
 parser.add_argument("--models", default="local,gradient,integral")
+parser.add_argument("--quick", action="store_true", help="the coarsest mesh only (h = l_c/2)")
 parser.add_argument("--out", type=Path, default=Path("results/objectivity"))
 parser.add_argument("--table", type=Path, default=Path("results"),
                     help="folder of the tables (make demos: docs/results)")
 args = parser.parse_args()
+if args.quick:
+    args.levels = 1
 comm = MPI.COMM_WORLD
 
 base = load_scene("notched_bar")

@@ -1,0 +1,45 @@
+"""Every demo runs in its quick mode, serially and on 2 ranks (the pattern of DOLFINx's
+``python/demo/test.py``): a demo that stops working fails here, not in a user's hands.
+
+Each demo runs as a user runs it, ``python demos/<name>.py --quick``, in a folder of its own,
+so that what it writes by default (``results/...``) lands there and nothing tracked is
+touched. Serial-only: the tests start their own processes, which an MPI-run pytest must not.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+DEMOS = sorted((Path(__file__).parents[1] / "demos").glob("*.py"))
+# A quick demo takes 4 to 30 s here (model_economy, 13 scenes, the longest): ten minutes is
+# a hang (a collective call made on one rank only, say).
+TIMEOUT = 600
+MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+           "OMPI_MCA_rmaps_base_oversubscribe": "1"}
+
+
+def _run(command: list[str], cwd: Path) -> None:
+    """Run a demo; fail with the end of its output if it exits non-zero or writes nothing."""
+    env = {**os.environ, **MPI_ENV, "MPLBACKEND": "Agg"}
+    done = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=TIMEOUT)
+    assert done.returncode == 0, (f"{' '.join(command)} exited {done.returncode}:\n"
+                                  f"{done.stdout[-1500:]}\n{done.stderr[-3000:]}")
+    assert "Traceback" not in done.stderr, done.stderr[-3000:]
+    written = [p for p in (cwd / "results").rglob("*") if p.is_file()]
+    assert written, f"{command[-2]} wrote nothing under results/"
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("demo", DEMOS, ids=lambda p: p.stem)
+def test_demo_runs_serially(demo, tmp_path):
+    _run([sys.executable, str(demo), "--quick"], tmp_path)
+
+
+@pytest.mark.serial
+@pytest.mark.parametrize("demo", DEMOS, ids=lambda p: p.stem)
+def test_demo_runs_on_two_ranks(demo, tmp_path):
+    _run(["mpirun", "-n", "2", sys.executable, str(demo), "--quick"], tmp_path)

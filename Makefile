@@ -86,6 +86,7 @@ bench: setup
 	$(PY) benchmarks/output_cost.py
 	$(PY) benchmarks/blas.py
 	$(PY) benchmarks/newton_cost.py
+	$(PY) benchmarks/linear_solvers.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

@@ -14,6 +14,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from solve_counts import contexts  # benchmarks/solve_counts.py: the solves' counts
+
 from mpi4py import MPI
 
 from contactdamage import linear
@@ -45,18 +47,6 @@ CASES = {
 }
 # solver.refactor_iterations of the two modes (the scenes' default is 0: direct).
 MODES = {"direct": 0, "kept": 4}
-
-# Counts of the linear solves, read from the contexts as a run creates them.
-contexts: list[linear.KeptFactorisation] = []
-_init = linear.KeptFactorisation.__init__
-
-
-def _recording_init(self, *a, **k):
-    _init(self, *a, **k)
-    contexts.append(self)
-
-
-linear.KeptFactorisation.__init__ = _recording_init
 
 
 def run(name: str, overrides: list[str], refactor: int, out: Path) -> dict:

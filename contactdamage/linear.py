@@ -33,7 +33,11 @@ MAX_BACKOFF = 8
 def direct_options(kind: str) -> dict:
     """PETSc options of the linear solver ``kind`` (``solver.linear_solver``)."""
     if kind == "gamg":
-        return {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-12}
+        # GMRES, not CG: the contact terms leave GAMG's smoothed preconditioner indefinite
+        # on fine meshes (CG stopped with DIVERGED_INDEFINITE_PC on Hertz at 9e4 dofs), and
+        # friction makes the operator nonsymmetric.
+        return {"ksp_type": "gmres", "ksp_gmres_restart": 200, "pc_type": "gamg",
+                "ksp_rtol": 1e-12}
     if kind == "mumps":
         return {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
     return {"ksp_type": "preonly", "pc_type": "lu"}

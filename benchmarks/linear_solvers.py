@@ -39,7 +39,8 @@ VARIANTS = {
     "MUMPS Cholesky": ([], {"cd_pc_type": "cholesky"}),
     "GMRES + GAMG": (['solver.linear_solver="gamg"'], {}),
 }
-OPTIONS = ("cd_pc_type",)
+# Every option some variant sets, cleared before each run.
+OPTIONS = {key for _, options in VARIANTS.values() for key in options}
 
 
 def run(name: str, out: Path) -> dict:

@@ -1,6 +1,7 @@
 """Shared fixtures: the same suite runs serially and under ``mpirun -n 2``."""
 
 import gc
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -8,6 +9,11 @@ from pathlib import Path
 import pytest
 
 from mpi4py import MPI
+
+# The environment of a run started as a subprocess: Open MPI as root (the project's
+# containers), more ranks than cores, and matplotlib without a display.
+SUBPROCESS_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                      OMPI_MCA_rmaps_base_oversubscribe="1", MPLBACKEND="Agg")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -6,25 +6,22 @@ so that what it writes by default (``results/...``) lands there and nothing trac
 touched. Serial-only: the tests start their own processes, which an MPI-run pytest must not.
 """
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import SUBPROCESS_ENV
 
 DEMOS = sorted((Path(__file__).parents[1] / "demos").glob("*.py"))
 # A quick demo takes 4 to 30 s here (model_economy, 13 scenes, the longest): ten minutes is
 # a hang (a collective call made on one rank only, say).
 TIMEOUT = 600
-MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
-           "OMPI_MCA_rmaps_base_oversubscribe": "1"}
 
 
 def _run(command: list[str], cwd: Path) -> None:
     """Run a demo; fail with the end of its output if it exits non-zero or writes nothing."""
-    env = {**os.environ, **MPI_ENV, "MPLBACKEND": "Agg"}
-    done = subprocess.run(command, cwd=cwd, env=env, capture_output=True, text=True,
+    done = subprocess.run(command, cwd=cwd, env=SUBPROCESS_ENV, capture_output=True, text=True,
                           timeout=TIMEOUT)
     assert done.returncode == 0, (f"{' '.join(command)} exited {done.returncode}:\n"
                                   f"{done.stdout[-1500:]}\n{done.stderr[-3000:]}")

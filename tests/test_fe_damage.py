@@ -12,6 +12,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import SUBPROCESS_ENV
 
 from mpi4py import MPI
 
@@ -179,18 +180,15 @@ def test_forced_failure_newton(shared_tmp):
 
 def _run_serial_and_parallel(tmp_path, args: list[str]):
     """Run the CLI serially and under mpirun -n 2; return both histories."""
-    import os
     import subprocess
     import sys
 
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
     args = ["-m", "contactdamage", "run", *args, "--quiet", "--set", "output.plots=false"]
-    serial = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "s")], env=env,
-                            capture_output=True, text=True, timeout=600)
+    serial = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "s")],
+                            env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=600)
     assert serial.returncode == 0, serial.stderr
     parallel = subprocess.run(["mpirun", "-n", "2", sys.executable, *args,
-                               "--out", str(tmp_path / "p")], env=env,
+                               "--out", str(tmp_path / "p")], env=SUBPROCESS_ENV,
                               capture_output=True, text=True, timeout=600)
     assert parallel.returncode == 0, parallel.stderr
     assert json.loads((tmp_path / "p" / "summary.json").read_text())["mpi_size"] == 2

@@ -6,7 +6,6 @@ u_y = y * value * load factor, which tells whether the nodal data sits at the ri
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
+from conftest import SUBPROCESS_ENV
 
 from mpi4py import MPI
 
@@ -27,9 +27,6 @@ from contactdamage.xdmf import TimeSeriesFile
 SMALL = ["geometry.mesh_size=0.25", "loading.steps=5", "output.plots=false"]
 CELL_FIELDS = {"D", "D_t", "D_c", "equivalent_strain", "sigma_xx", "sigma_yy", "sigma_xy",
                "sigma_zz", "sigma_1", "sigma_2", "sigma_3", "von_mises"}
-# The environment of a run started as a subprocess (root in the project's containers).
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMPI_MCA_rmaps_base_oversubscribe="1")
 
 
 def _read_series(folder) -> tuple[np.ndarray, list]:
@@ -143,7 +140,7 @@ def test_serial_and_parallel_files_are_the_same(tmp_path):
     args = [sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
             *[a for s in [*SMALL, 'geometry.cell="quadrilateral"'] for a in ("--set", s)]]
     for command, out in ((args, "s"), (["mpirun", "-n", "2", *args], "p")):
-        done = subprocess.run([*command, "--out", str(tmp_path / out)], env=ENV,
+        done = subprocess.run([*command, "--out", str(tmp_path / out)], env=SUBPROCESS_ENV,
                               capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr
     s, p = tmp_path / "s", tmp_path / "p"
@@ -168,8 +165,8 @@ def _start(out, *overrides, launcher: tuple[str, ...] = ()):
                "--out", str(out), "--set", "geometry.mesh_size=0.25",
                "--set", "loading.steps=5000", "--set", "output.plots=false",
                *[a for s in overrides for a in ("--set", s)]]
-    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(command, env=SUBPROCESS_ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     return proc
 
 
@@ -424,7 +421,7 @@ sys.exit(cli.main(["run", "block_tension", "--out", sys.argv[1]]))
 @pytest.mark.serial
 def test_an_error_on_one_rank_ends_every_rank(tmp_path):
     proc = subprocess.run(["mpirun", "-n", "2", sys.executable, "-c", _ONE_RANK_FAILS,
-                           str(tmp_path / "out")], env=ENV, capture_output=True,
+                           str(tmp_path / "out")], env=SUBPROCESS_ENV, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == cli.EXIT_INTERNAL, proc.stderr
     ours = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
@@ -438,9 +435,9 @@ def test_more_ranks_than_cells(tmp_path):
             "--set", "geometry.mesh_size=2.0", "--set", "loading.steps=2",
             "--set", "output.plots=false"]
     serial = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "s")],
-                            env=ENV, capture_output=True, text=True, timeout=300)
+                            env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300)
     parallel = subprocess.run(["mpirun", "-n", "4", sys.executable, *args, "--out",
-                               str(tmp_path / "p")], env=ENV, capture_output=True,
+                               str(tmp_path / "p")], env=SUBPROCESS_ENV, capture_output=True,
                               text=True, timeout=300)
     assert serial.returncode == 0 and parallel.returncode == 0, parallel.stderr
     s, p = (json.loads((tmp_path / k / "summary.json").read_text()) for k in ("s", "p"))

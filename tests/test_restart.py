@@ -16,9 +16,9 @@ import sys
 import h5py
 import numpy as np
 import pytest
-from conftest import stderr_once
+from conftest import SUBPROCESS_ENV, stderr_once
 from test_control import OPENING, weak_bar, weak_bar_scene  # noqa: F401 (fixture)
-from test_output import ENV, _wait_rows
+from test_output import _wait_rows
 
 from mpi4py import MPI
 
@@ -190,7 +190,7 @@ def test_a_serial_checkpoint_continues_on_two_ranks(tmp_path):
     assert stopped["steps"] == 4
     command = ["mpirun", "-n", "2", sys.executable, "-m", "contactdamage", "run", "--quiet",
                "--restart", str(out), "--set", "solver.max_steps=2000"]
-    done = subprocess.run(command, env=ENV, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(command, env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert json.loads((out / "summary.json").read_text())["mpi_size"] == 2
     assert_same_history(tmp_path / "whole", out, rtol=1e-8)
@@ -206,8 +206,8 @@ def test_a_killed_run_continues_where_it_was_killed(tmp_path):
     out = tmp_path / "killed"
     command = [sys.executable, "-m", "contactdamage", "run", "block_tension", "--quiet",
                "--out", str(out), *[a for s in sets for a in ("--set", s)]]
-    proc = subprocess.Popen(command, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(command, env=SUBPROCESS_ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     _wait_rows(proc, out, 20)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)

@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from contactdamage.tables import write_csv
+from contactdamage.post.tables import write_csv
 
 LIB = Path("/usr/lib/x86_64-linux-gnu")
 BLAS = {"reference": f"{LIB / 'blas'}:{LIB / 'lapack'}", "openblas": str(LIB / "openblas-serial")}

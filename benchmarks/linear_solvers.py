@@ -21,9 +21,9 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from contactdamage import linear
+from contactdamage.post.tables import markdown, write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import markdown, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--quick", action="store_true", help="the scene's own mesh (1.4e4 dofs)")

@@ -19,9 +19,9 @@ from solve_counts import contexts  # benchmarks/solve_counts.py: the solves' cou
 from mpi4py import MPI
 
 from contactdamage import linear
+from contactdamage.post.tables import write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--quick", action="store_true", help="cases of about 1e4 dofs")

@@ -4,7 +4,7 @@ The built-in ``hertz`` scene (an elastic cylinder on a rigid plane, plane strain
 element sizes at the contact, for penalty (gamma 10, 100, 1000), Nitsche (theta = 1 and -1,
 gamma0 = 100; theta = 0 lies between them) and P2 penalty (on coarser meshes). Each point:
 the errors of the half-width ``a`` and the peak pressure ``p0`` (least-squares fit of the
-nodal pressures, ``contactdamage.hertz.fit``), the profile error ``max |p - p_H| / p0`` over
+nodal pressures, ``contactdamage.post.hertz.fit``), the profile error ``max |p - p_H| / p0`` over
 ``x < 1.5 a``, against the wall time of the load steps (the forms compiled before, the mesh
 built before). The points no other point beats in both time and error form the Pareto
 front; the markdown says which method reaches a
@@ -29,12 +29,12 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage import hertz
 from contactdamage.geometry import build_mesh
+from contactdamage.post import hertz
+from contactdamage.post.tables import write_csv
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
-from contactdamage.tables import write_csv
 
 METHODS = {
     "penalty γ=10": ['contact.0.method="penalty"', "contact.0.gamma=10"],

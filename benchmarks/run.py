@@ -14,9 +14,9 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from contactdamage.post.tables import write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--mesh-size", type=float, default=0.05)

@@ -19,8 +19,8 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage import hertz
 from contactdamage.geometry import build_mesh
+from contactdamage.post import hertz
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps

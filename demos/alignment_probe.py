@@ -5,7 +5,7 @@ A narrower block (0.5 m x 0.5 m) pressed centrally on a 1 m x 1 m block, both co
 imposed shortening of the top. The scene is symmetric about x = 0.5, so any left-right
 asymmetry of the damage is the mesh's doing. For the local and the gradient model, on the
 ``diagonal = "left"`` and ``"right"`` meshes, it reports D_max, the asymmetry of D about
-x = 0.5 (``contactdamage.alignment.asymmetry``), the orientation of the damaged zone in
+x = 0.5 (``contactdamage.post.alignment.asymmetry``), the orientation of the damaged zone in
 each half (D > 0.3), and the left field against the mirrored right one (point by point:
 the mirror of a left mesh is a right mesh, so this must vanish up to the solver
 tolerance). Writes ``<--table>/alignment_probe.md``.
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from contactdamage import alignment as al
+from contactdamage.post import alignment as al
 from contactdamage.run import run_scene
 from contactdamage.scene import scene_from_dict
 

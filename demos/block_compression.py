@@ -18,9 +18,9 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from contactdamage.post.tables import markdown, write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import markdown, write_csv
 
 SCENES = ("block_compression", "block_tension", "block_compression_friction")
 THESIS_D_MAX = {"block_compression": 0.91, "block_tension": 0.97,

@@ -19,10 +19,10 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage.alignment import read_cell_field
+from contactdamage.post.alignment import read_cell_field
+from contactdamage.post.tables import markdown, write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import markdown, write_csv
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--models", nargs="+", default=["local", "gradient"],

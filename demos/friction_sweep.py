@@ -19,9 +19,9 @@ import numpy as np
 
 from mpi4py import MPI
 
+from contactdamage.post.tables import markdown, write_csv
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import markdown, write_csv
 
 # Tables VI.1 and VI.2 (Cast3M): (converged at iteration, D_max, sigma_11, sigma_22, von Mises).
 THESIS = {("local", 0.1): None, ("local", 0.25): (3, 0.39, 14, 33, 32),

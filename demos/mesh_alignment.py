@@ -22,10 +22,16 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage import alignment as al
+from contactdamage.post import alignment as al
+from contactdamage.post.tables import (
+    SUMMARY_COLUMNS,
+    markdown,
+    summary_row,
+    write_csv,
+    write_markdown,
+)
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import SUMMARY_COLUMNS, markdown, summary_row, write_csv, write_markdown
 
 # Tables VI.3 (local) and VI.4 (nonlocal), Cast3M: (iterations, D_max, sigma_11, sigma_22,
 # von Mises), stresses in MPa.

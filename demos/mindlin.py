@@ -27,11 +27,11 @@ from mpi4py import MPI
 
 from contactdamage.friction import STICK
 from contactdamage.geometry import build_mesh
-from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
+from contactdamage.post.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
+from contactdamage.post.tables import markdown, write_csv
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
 from contactdamage.stepping import run_steps
-from contactdamage.tables import markdown, write_csv
 
 
 def scene_table(args) -> dict:

@@ -1,6 +1,6 @@
 """Model no more than a scene needs: what each built-in scene instantiates, and its cost.
 
-For every built-in scene (on a quick mesh, see ``contactdamage.economy.QUICK``) and a few
+For every built-in scene (on a coarse mesh, see ``contactdamage.studies.economy.COARSE``) and a few
 variants that switch a piece of physics off or on, build the mesh and the problem and
 report: displacement dofs, quadrature points, the nonlocal field (and its size), the
 contact pairs (rigid obstacle or second body), friction terms, Newton's damage tangent,
@@ -23,11 +23,12 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from contactdamage.economy import QUICK, VARIANTS, inventory
 from contactdamage.geometry import build_mesh
+from contactdamage.post.inventory import inventory
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import builtin_scenes, load_scene
 from contactdamage.stepping import run_steps
+from contactdamage.studies.economy import COARSE, VARIANTS
 
 COLUMNS = ["case", "regularisation", "displacement_dofs", "cells", "quadrature_points",
            "nonlocal_dofs", "nonlocal_nonzeros", "rigid_pairs", "two_body_pairs",
@@ -143,7 +144,7 @@ def main() -> None:
         cases += [v for v in VARIANTS if v[1] in names]
     rows = []
     for label, spec, extra in cases:
-        overrides = ([] if args.full else QUICK.get(spec, [])) + extra
+        overrides = ([] if args.full else COARSE.get(spec, [])) + extra
         row = measure(label, spec, overrides, comm)
         rows.append(row)
         if comm.rank == 0:

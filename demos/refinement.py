@@ -26,9 +26,15 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+from contactdamage.post.tables import (
+    SUMMARY_COLUMNS,
+    markdown,
+    summary_row,
+    write_csv,
+    write_markdown,
+)
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
-from contactdamage.tables import SUMMARY_COLUMNS, markdown, summary_row, write_csv, write_markdown
 
 # Fig. V.13 (triangles) and V.14 (quadrilaterals), Cast3M: (elements, D_max) coarse, fine.
 THESIS = {"triangle": ((237, 0.19), (617, 0.21)), "quadrilateral": ((180, 0.27), (500, 0.31))}

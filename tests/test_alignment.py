@@ -1,4 +1,5 @@
-"""Alignment measures (contactdamage.alignment) against closed forms, and the cell-field readers.
+"""Alignment measures (contactdamage.post.alignment) against closed forms, and the cell-field
+readers.
 
 The measures are numpy/scipy only; the last tests read a tiny run's ``fields.xdmf`` and a
 live problem (they run serially and under ``mpirun -n 2``).
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from contactdamage import alignment as al
+from contactdamage.post import alignment as al
 
 W, R = 0.1, 1.0  # band half-width parameter and disk radius
 

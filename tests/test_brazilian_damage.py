@@ -10,7 +10,7 @@ moves them by ~1e-6; a change of formulation by far more). The full-mesh run is
 import numpy as np
 import pytest
 
-from contactdamage.alignment import read_cell_field
+from contactdamage.post.alignment import read_cell_field
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
 

@@ -18,8 +18,9 @@ from jacobian_check import damage_and_direction, probed_fd_error
 
 from mpi4py import MPI
 
-from contactdamage import cli, hertz
+from contactdamage import cli
 from contactdamage.geometry import build_mesh
+from contactdamage.post import hertz
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene, resolved_table, scene_from_dict, to_toml

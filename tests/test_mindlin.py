@@ -16,7 +16,7 @@ from mpi4py import MPI
 
 from contactdamage.friction import STICK
 from contactdamage.geometry import build_mesh
-from contactdamage.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
+from contactdamage.post.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
 from contactdamage.stepping import run_steps

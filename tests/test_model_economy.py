@@ -8,11 +8,12 @@ from mpi4py import MPI
 
 import basix
 
-from contactdamage.economy import QUICK, VARIANTS, inventory
 from contactdamage.geometry import build_mesh
 from contactdamage.nonlocal_ import GradientSmoother, IntegralAverager
+from contactdamage.post.inventory import inventory
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import builtin_scenes, load_scene
+from contactdamage.studies.economy import COARSE, VARIANTS
 
 CASES = [(name, name, []) for name in builtin_scenes()] + VARIANTS
 
@@ -22,7 +23,7 @@ def built():
     """Inventory and facts of every case, built once (the problems are destroyed)."""
     out = {}
     for label, spec, extra in CASES:
-        scene = load_scene(spec, QUICK.get(spec, []) + extra)
+        scene = load_scene(spec, COARSE.get(spec, []) + extra)
         problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
         out[label] = (scene, problem, inventory(problem))
     yield out

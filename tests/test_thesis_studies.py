@@ -13,7 +13,7 @@ import pytest
 
 from mpi4py import MPI
 
-from contactdamage import alignment as al
+from contactdamage.post import alignment as al
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
 

@@ -374,7 +374,7 @@ def test_hertz_cylinder_on_elastic_block():
     the fit by 0.02-0.05 %), a 20 R block changes it by 1e-6, the (a/R)^2 curvature terms
     are O(0.2 %), and the mesh error of the fit is far below h/a = 2.6 %. The nodal peak
     and the p^2 edge are looser (0.1-0.2 %)."""
-    from contactdamage import hertz
+    from contactdamage.post import hertz
     from contactdamage.scene import load_scene
 
     s = load_scene("hertz_block", ["output.fields=false", "output.plots=false"])

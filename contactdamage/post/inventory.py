@@ -3,8 +3,8 @@
 A local model must hold no nonlocal field, a scene without ``[[contact]]`` no contact terms,
 a frictionless contact no friction terms, a rigid obstacle no second body's operator.
 :func:`inventory` lists what a built :class:`contactdamage.problem.DamageProblem` holds
-(sizes, fields, pairs, compiled forms) so a demo can report it and a test can check it;
-``demos/model_economy.py`` runs it over the built-in scenes.
+(sizes, fields, pairs, compiled forms) so a study can report it and a test can check it;
+:mod:`contactdamage.studies.economy` runs it over the built-in scenes.
 """
 
 from __future__ import annotations
@@ -14,27 +14,6 @@ from dolfinx import fem
 # The compiled-form type: FormMetaClass subclasses in DOLFINx 0.5.2, fem.Form in 0.9.
 _FORM_TYPES = tuple(t for t in (getattr(fem.forms, "FormMetaClass", None),
                                 getattr(fem, "Form", None)) if isinstance(t, type))
-
-# Coarse meshes of the built-in scenes for a quick inventory (the scene's own otherwise).
-QUICK = {
-    "brazilian": ["geometry.mesh_size=0.008", "geometry.fine_size=5e-4"],
-    "hertz": ["geometry.mesh_size=0.02", "geometry.fine_size=1e-3"],
-    "hertz_block": ["geometry.mesh_size=0.02", "geometry.fine_size=1e-3",
-                    "geometry.coarse_size=0.2"],
-    "notched_bar": ["geometry.mesh_size=0.01"],
-}
-
-# Variants (label, built-in scene, overrides) that switch a piece of physics on or off.
-VARIANTS = [
-    ("notched_bar/local", "notched_bar", ['model.regularisation="local"']),
-    ("notched_bar/integral", "notched_bar", ['model.regularisation="integral"']),
-    ("block_compression/newton", "block_compression", ['solver.scheme="newton"']),
-    ("block_compression_friction/mu=0", "block_compression_friction", ["contact.0.friction=0.0"]),
-    ("two_blocks/matched", "two_blocks", ['geometry.interface="matched"']),
-    ("mindlin/mu=0", "mindlin", ["contact.0.friction=0.0"]),
-    ("two_blocks/diagonal=left", "two_blocks",
-     ['geometry.cell="triangle"', 'geometry.diagonal="left"']),
-]
 
 
 def _forms_in(value, seen: set[int]) -> int:

@@ -1,4 +1,4 @@
-"""Result tables of the demos and studies: one CSV with every column, one markdown table."""
+"""Result tables of the studies: one CSV with every column, one markdown table."""
 
 from __future__ import annotations
 
@@ -23,8 +23,7 @@ def markdown(rows: list[dict], columns: dict[str, tuple[str, str]]) -> list[str]
         columns: Key -> (header, format spec); a value that is None or not a number where a
             number format is asked for is written as ``–``.
     """
-    lines = ["| " + " | ".join(h for h, _ in columns.values()) + " |",
-             "|" + "---|" * len(columns)]
+    body = []
     for row in rows:
         cells = []
         for key, (_, spec) in columns.items():
@@ -33,8 +32,14 @@ def markdown(rows: list[dict], columns: dict[str, tuple[str, str]]) -> list[str]
                 cells.append(format(value, spec))
             except (TypeError, ValueError):
                 cells.append("–" if value is None else str(value))
-        lines.append("| " + " | ".join(cells) + " |")
-    return lines
+        body.append(cells)
+    return table([h for h, _ in columns.values()], body)
+
+
+def table(heads: list[str], rows: list[list[str]]) -> list[str]:
+    """A markdown table of cells already written out: the header, the rule, the rows."""
+    return (["| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+            + ["| " + " | ".join(cells) + " |" for cells in rows])
 
 
 def summary_row(summary: dict) -> dict:

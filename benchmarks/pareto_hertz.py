@@ -35,6 +35,7 @@ from contactdamage.post.tables import write_csv
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
+from contactdamage.studies import hertz as hertz_study
 
 METHODS = {
     "penalty γ=10": ['contact.0.method="penalty"', "contact.0.gamma=10"],
@@ -67,11 +68,8 @@ def measure(overrides: list[str]) -> dict:
     start = time.perf_counter()
     result = run_steps(problem, lambda record: None, log=lambda line: None)
     solve = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
-    R, body = scene.geometry.radius, scene.materials["cylinder"]
-    a, p0 = hertz.closed_form(2 * R * scene.loading.value, R, body.E, body.nu)
-    nodes = problem.contact.nodal()
-    x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
-    p = np.concatenate(comm.allgather(nodes["pressure"]))
+    a, p0 = hertz_study.closed_form(scene)
+    x, p = hertz_study.contact_pressures(problem)
     a_fit, p0_fit = hertz.fit(x, p)
     near = x < 1.5 * a
     exact = p0 * np.sqrt(np.clip(1 - (x[near] / a) ** 2, 0, None))

@@ -15,15 +15,13 @@ import csv
 import time
 from pathlib import Path
 
-import numpy as np
-
 from mpi4py import MPI
 
 from contactdamage.geometry import build_mesh
-from contactdamage.post import hertz
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
+from contactdamage.studies import hertz as hertz_study
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "results"
 COLUMNS = ["study", "scene", "method", "converged", "load_factor", "steps", "cuts",
@@ -63,14 +61,8 @@ def _balance_error(history) -> float:
 
 def hertz_errors(scene, problem) -> dict:
     """Relative errors of the fitted half-width and peak pressure against Hertz."""
-    R, body = scene.geometry.radius, scene.materials["cylinder"]
-    a, p0 = hertz.closed_form(2 * R * scene.loading.value, R, body.E, body.nu)
-    nodes = problem.contact.nodal()
-    comm = problem.comm
-    x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
-    p = np.concatenate(comm.allgather(nodes["pressure"]))
-    a_fit, p0_fit = hertz.fit(x, p)
-    return {"error_a": a_fit / a - 1, "error_p0": p0_fit / p0 - 1}
+    errors = hertz_study.errors(problem)
+    return {"error_a": errors["a_fit"], "error_p0": errors["p0_fit"]}
 
 
 def hertz_cells() -> list[tuple]:

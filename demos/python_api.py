@@ -16,16 +16,19 @@ import numpy as np
 from mpi4py import MPI
 
 from contactdamage import api
+from contactdamage.studies.options import add_quick, scene_overrides, settle
 
+QUICK = {"mesh_size": 0.0125}
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-parser.add_argument("--quick", action="store_true", help="a coarser mesh")
+parser.add_argument("--mesh-size", type=float, help="element size (m; the scene's)")
+add_quick(parser, QUICK)
 parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scene override, as for contactdamage run")
 parser.add_argument("--out", type=Path, default=Path("results/python_api"))
-args = parser.parse_args()
+args = settle(parser.parse_args(), {"mesh_size": None}, QUICK)
 
 # A scene: the built-in punch, changed with the dotted keys of --set.
-overrides = ["output.plots=false"] + (["geometry.mesh_size=0.0125"] if args.quick else [])
+overrides = ["output.plots=false", *scene_overrides(vars(args))]
 scene = api.scene("punch", *overrides, *args.set)
 
 

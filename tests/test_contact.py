@@ -20,11 +20,11 @@ from mpi4py import MPI
 
 from contactdamage import cli
 from contactdamage.geometry import build_mesh
-from contactdamage.post import hertz
 from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene, resolved_table, scene_from_dict, to_toml
 from contactdamage.stepping import run_steps
+from contactdamage.studies import hertz as hertz_study
 
 QUIET = ["output.fields=false", "output.plots=false"]
 
@@ -210,22 +210,6 @@ def test_circle_gap_matches_closed_form(side):
 # --- Hertz ---------------------------------------------------------------------------------------
 
 
-def hertz_errors(problem):
-    """Relative errors of the computed half-width and peak pressure against Hertz."""
-    scene = problem.scene
-    R, body = scene.geometry.radius, scene.materials["cylinder"]
-    P = 2 * R * scene.loading.value * float(problem.load_factor.value)
-    a, p0 = hertz.closed_form(P, R, body.E, body.nu)
-    nodes = problem.contact.nodal()
-    comm = problem.comm
-    x = np.concatenate(comm.allgather(nodes["x"][:, 0]))
-    p = np.concatenate(comm.allgather(nodes["pressure"]))
-    a_fit, p0_fit = hertz.fit(x, p)
-    return {"a/R": a / R, "a_edge": hertz.edge(x, p) / a - 1, "a_fit": a_fit / a - 1,
-            "p0_max": p.max() / p0 - 1, "p0_fit": p0_fit / p0 - 1,
-            "force": problem.contact.force() / (P / 2) - 1}
-
-
 @pytest.mark.parametrize("method", ["penalty", "nitsche"])
 def test_hertz_cylinder_on_plane(method):
     """The built-in scene: a/R = 0.049, element size a/39 at the contact; a and p0 of
@@ -233,7 +217,7 @@ def test_hertz_cylinder_on_plane(method):
     (measured: 0.03 to 0.18 %). Under mpirun the distributed run must reproduce the
     serial one, which each rank computes alone on ``COMM_SELF``."""
     problem = solved(load_scene("hertz", [f'contact.0.method="{method}"'] + QUIET))
-    errors = hertz_errors(problem)
+    errors = hertz_study.errors(problem)
     if problem.comm.rank == 0:
         print("\n" + method + " " + " ".join(f"{k} {v:+.3e}" for k, v in errors.items()))
     assert errors["a/R"] <= 0.05
@@ -241,7 +225,7 @@ def test_hertz_cylinder_on_plane(method):
         assert abs(errors[name]) < 0.01, name
     assert abs(errors["force"]) < 1e-10
     if problem.comm.size > 1:  # each rank also solves the whole mesh alone: same numbers
-        serial = hertz_errors(solved(load_scene("hertz", [f'contact.0.method="{method}"']
+        serial = hertz_study.errors(solved(load_scene("hertz", [f'contact.0.method="{method}"']
                                                 + QUIET), MPI.COMM_SELF))
         for name in ("a_edge", "a_fit", "p0_max", "p0_fit"):
             assert errors[name] == pytest.approx(serial[name], abs=1e-9), name
@@ -253,8 +237,9 @@ def test_gamg_gives_the_direct_solution():
     residual tolerance, so the errors against Hertz agree to rounding (measured: 4e-16;
     1e-9 allowed). CG, as before, stopped with an indefinite preconditioner once the contact
     terms entered at 9e4 dofs (docs/solver.md)."""
-    direct = hertz_errors(solved(load_scene("hertz", QUIET)))
-    amg = hertz_errors(solved(load_scene("hertz", ['solver.linear_solver="gamg"'] + QUIET)))
+    direct = hertz_study.errors(solved(load_scene("hertz", QUIET)))
+    amg = hertz_study.errors(solved(load_scene("hertz",
+                                               ['solver.linear_solver="gamg"'] + QUIET)))
     for name, value in direct.items():
         assert amg[name] == pytest.approx(value, abs=1e-9), name
 
@@ -343,8 +328,7 @@ def test_hertz_run_writes_contact_outputs(shared_tmp):
     # The quarter cylinder carries half the line load 2 R q.
     expected = scene.geometry.radius * scene.loading.value * rows["load_factor"]
     np.testing.assert_allclose(rows["contact_force"], expected, rtol=1e-10)
-    a, _ = hertz.closed_form(2 * expected[-1], scene.geometry.radius,
-                             scene.materials["cylinder"].E, scene.materials["cylinder"].nu)
+    a, _ = hertz_study.closed_form(scene, rows["load_factor"][-1])
     assert summary["contact_width"] == pytest.approx(a, rel=0.1)  # a/h = 10 here
     assert summary["contact_force"] == pytest.approx(expected[-1], rel=1e-10)
     xdmf = (shared_tmp / "out" / "fields.xdmf").read_text()
@@ -365,7 +349,7 @@ def test_hertz_refinement_table():
     """Errors against Hertz for h = a/10 ... a/80, penalty (gamma 100) and Nitsche
     (theta 1, gamma 100), and the penalty's gamma at h = a/40. Prints the tables of
     docs/contact.md and writes them to results/hertz_table.md."""
-    a = hertz.closed_form(2 * 0.1 * 30e6, 0.1, 31e9, 0.2)[0]
+    a = hertz_study.closed_form(load_scene("hertz"))[0]
     lines = ["| method | h/a | dofs | a/R | a (edge) | a (fit) | p0 (max) | p0 (fit) |",
              "|---|---|---|---|---|---|---|---|"]
     fits = {}
@@ -373,7 +357,7 @@ def test_hertz_refinement_table():
         for div in (10, 20, 40, 80):
             problem = solved(load_scene("hertz", [f'contact.0.method="{method}"',
                                                   f"geometry.fine_size={a / div}"] + QUIET))
-            e = hertz_errors(problem)
+            e = hertz_study.errors(problem)
             fits.setdefault(method, []).append(abs(e["a_fit"]) + abs(e["p0_fit"]))
             lines.append(f"| {method} | 1/{div} | {problem.num_dofs()} | {e['a/R']:.4f} | "
                          + " | ".join(f"{100 * e[k]:+.3f} %" for k in ("a_edge", "a_fit",
@@ -385,7 +369,7 @@ def test_hertz_refinement_table():
         problem = solved(load_scene("hertz", ['contact.0.method="penalty"',
                                               f"contact.0.gamma={gamma}",
                                               f"geometry.fine_size={a / 40}"] + QUIET))
-        e = hertz_errors(problem)
+        e = hertz_study.errors(problem)
         lines.append(f"| {gamma} | " + " | ".join(f"{100 * e[k]:+.3f} %" for k in (
             "a_edge", "a_fit", "p0_max", "p0_fit")) + " |")
     table = "\n".join(lines)

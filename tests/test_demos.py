@@ -40,3 +40,23 @@ def test_demo_runs_serially(demo, tmp_path):
 @pytest.mark.parametrize("demo", DEMOS, ids=lambda p: p.stem)
 def test_demo_runs_on_two_ranks(demo, tmp_path):
     _run(["mpirun", "-n", "2", sys.executable, str(demo), "--quick"], tmp_path)
+
+
+def test_an_explicit_option_wins_over_quick():
+    """The one ``--quick`` rule of every demo (``contactdamage.studies.options.settle``): an
+    option given on the command line keeps its value, one left out takes the quick value
+    under ``--quick`` and the default otherwise."""
+    import argparse
+
+    from contactdamage.studies.options import add_quick, settle
+
+    default, quick = {"mesh_size": None, "steps": 10, "levels": 3}, {"mesh_size": 0.2, "steps": 5}
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--mesh-size", type=float)
+    parser.add_argument("--steps", type=int)
+    parser.add_argument("--levels", type=int)
+    add_quick(parser, quick)
+    given = settle(parser.parse_args(["--quick", "--steps", "7"]), default, quick)
+    assert (given.mesh_size, given.steps, given.levels) == (0.2, 7, 3)
+    plain = settle(parser.parse_args(["--mesh-size", "0.05"]), default, quick)
+    assert (plain.mesh_size, plain.steps, plain.levels) == (0.05, 10, 3)

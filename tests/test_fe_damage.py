@@ -21,6 +21,7 @@ from contactdamage.problem import DamageProblem
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
+from contactdamage.studies import block
 
 
 def uniaxial_stress_closed_form(strain: np.ndarray, p, tension: bool) -> np.ndarray:
@@ -79,8 +80,7 @@ def test_compression_peak_is_three_times_threshold(shared_tmp):
                                              "output.fields=false", "output.plots=false"])
     summary = run_scene(scene, shared_tmp / "out", quiet=True)
     rows = np.genfromtxt(shared_tmp / "out" / "history.csv", delimiter=",", names=True)
-    p = scene.materials["block"]
-    threshold = p.E * p.kappa0 / (math.sqrt(2) * p.nu)
+    threshold = block.damage_threshold(scene.materials["block"], tension=False)
     ratio = summary["peak_force"] / scene.geometry.width / threshold
     peak_strain = rows["displacement"][np.argmax(np.abs(rows["force"]))] / scene.geometry.height
     # The closed-form peak is 2.878x at -1.86e-3 (tests/test_mazars.py); the 80-step grid

@@ -1,7 +1,8 @@
 """Thesis scene 2 (``eccentric_blocks``) in the quick mode of ``demos/friction_sweep.py``.
 
-Mesh size 0.05 m, 5 steps. Pins the key numbers of the sweep (golden values of this code)
-and checks the thesis's findings. The golden values are pinned to 1e-4 relative: the
+Mesh size 0.05 m, 5 steps: the overrides of ``contactdamage.studies.friction_sweep.QUICK``.
+Pins the key numbers of the sweep (golden values of this code) and checks the thesis's
+findings. The golden values are pinned to 1e-4 relative: the
 staggered loop stops at a damage change of 1e-6 (``solver.damage_tolerance``) and SNES at
 1e-10 relative, so another partition (``mpirun -n 2``) or platform moves them by ~1e-6,
 while any change of the formulation moves them by far more.
@@ -10,11 +11,10 @@ while any change of the formulation moves them by far more.
 import numpy as np
 import pytest
 
-from contactdamage.run import run_scene
-from contactdamage.scene import load_scene
+from contactdamage import api
+from contactdamage.studies import friction_sweep as study
 
-QUICK = ["geometry.mesh_size=0.05", "loading.steps=5", "output.plots=false",
-         "output.fields=false"]
+QUIET = ("output.plots=false", "output.fields=false")
 MUS = (0.1, 0.25, 0.5)
 
 # (model, mu) -> D_max, sigma_yy max (MPa), interface length in slip (m).
@@ -36,10 +36,9 @@ def sweep(tmp_path_factory):
     out = {}
     for model in ("local", "gradient"):
         for mu in MUS:
-            scene = load_scene("eccentric_blocks", QUICK + [
-                f'model.regularisation="{model}"', f"contact.0.friction={mu}",
-                f"contact.1.friction={mu}"])
-            out[model, mu] = run_scene(scene, f"{root}/{model}_{mu}", quiet=True)
+            overrides = study.overrides(model, mu, study.QUICK)
+            out[model, mu] = api.run(study.SCENE, f"{root}/{model}_{mu}", *overrides,
+                                     *QUIET).summary
     return out
 
 
@@ -51,8 +50,7 @@ def test_every_friction_coefficient_converges(sweep):
 
 def test_sliding_zone_shrinks_with_friction_and_sits_at_the_edges(sweep):
     for model in ("local", "gradient"):
-        slip = [sweep[model, mu]["interface_width"] - sweep[model, mu]["interface_stick_width"]
-                for mu in MUS]
+        slip = [study.interface_slip(sweep[model, mu]) for mu in MUS]
         assert slip[0] > slip[1] > slip[2] >= 0.0, slip
         assert sweep[model, 0.5]["interface_stick_width"] == pytest.approx(0.5)
 
@@ -67,5 +65,5 @@ def test_golden_values(sweep):
     for key, expected in GOLDEN.items():
         summary = sweep[key]
         got = (summary["D_max"], summary["sigma_yy_max_abs"] / 1e6,
-               summary["interface_width"] - summary["interface_stick_width"])
+               study.interface_slip(summary))
         np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-9)

@@ -12,10 +12,12 @@ from contactdamage import cli
 from contactdamage.geometry import build_mesh, write_msh
 from contactdamage.run import run_scene
 from contactdamage.scene import load_scene
+from contactdamage.studies import friction_sweep
+from contactdamage.studies.options import scene_overrides
 
 MESHES = Path(__file__).parent.parent / "meshes"
-QUICK = ["geometry.mesh_size=0.05", "loading.steps=5", "output.fields=false",
-         "output.plots=false"]
+# The friction sweep's quick mesh and steps (its scene, at the scene's own mu).
+QUICK = scene_overrides(friction_sweep.QUICK) + ["output.fields=false", "output.plots=false"]
 
 
 def _from_file(name: str, path: Path, overrides=()):

@@ -12,39 +12,27 @@ import math
 import numpy as np
 import pytest
 
-from mpi4py import MPI
-
 from contactdamage.friction import STICK
-from contactdamage.geometry import build_mesh
-from contactdamage.post.hertz import cattaneo_traction, closed_form, fit_stick, stick_half_width
-from contactdamage.problem import DamageProblem
-from contactdamage.scene import apply_overrides, read_scene_table, scene_from_dict
-from contactdamage.stepping import run_steps
+from contactdamage.post.hertz import cattaneo_traction, stick_half_width
+from contactdamage.studies import mindlin
 
 MU = 0.5
 H = 2.5e-4  # element size at the contact
 
 
 def _run(overrides: list[str]):
-    """Run the scene; per step: P, Q and the gathered contact nodes."""
-    data, _ = read_scene_table("mindlin")
-    data = apply_overrides(data, [f"geometry.fine_size={H}", "loading.value=-5.6e-4",
-                                  "supports.0.value=3.0e-4", f"contact.0.friction={MU}",
-                                  "output.fields=false"] + overrides)
-    scene = scene_from_dict(data)
-    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
-    pair = problem.pairing
+    """Run the study's two-body scene at h = H; per step: P, Q and the gathered contact
+    nodes."""
     steps = []
 
-    def on_step(record):
-        steps.append((record.load_factor, pair.force(), pair.friction.force(),
-                      pair.friction.gathered()))
+    def on_row(row, problem):
+        friction = problem.pairing.friction
+        steps.append((row["load_factor"], row["P"], friction.force(), friction.gathered()))
 
-    result = run_steps(problem, on_step, log=lambda line: None)
+    settings = {**mindlin.DEFAULT, "fine_size": H, "mu": MU}
+    problem, result, _ = mindlin.run(settings, *overrides, on_row=on_row)
     assert result.converged, result.reason
-    body = scene.materials["cylinder"]
-    return steps, lambda P: closed_form(P, scene.geometry.radius, body.E, body.nu, body.E,
-                                        body.nu)
+    return steps, mindlin.hertz(problem.scene)
 
 
 @pytest.fixture(scope="module")
@@ -80,9 +68,7 @@ def test_stick_zone_matches_cattaneo_mindlin(penalty_run):
         if lam <= 0.5:
             continue
         a = hertz(P)[0]
-        stick = nodes["status"] == STICK
-        slack = MU * nodes["pressure"] - np.abs(nodes["tangential_traction"])
-        c, _ = fit_stick(nodes["x"][stick], slack[stick])
+        c = mindlin.fitted_stick_half_width(nodes, MU)
         assert c == pytest.approx(stick_half_width(a, P, Q, MU), rel=0.02)
         ratios.append(Q / (MU * P))
     assert max(ratios) > 0.7

@@ -2,6 +2,7 @@
 physics off or on) instantiates exactly the physics it declares. Building only, no runs;
 serially and under ``mpirun -n 2``."""
 
+import numpy as np
 import pytest
 
 from mpi4py import MPI
@@ -12,18 +13,18 @@ from contactdamage.geometry import build_mesh
 from contactdamage.nonlocal_ import GradientSmoother, IntegralAverager
 from contactdamage.post.inventory import inventory
 from contactdamage.problem import DamageProblem
-from contactdamage.scene import builtin_scenes, load_scene
-from contactdamage.studies.economy import COARSE, VARIANTS
+from contactdamage.scene import load_scene
+from contactdamage.studies import economy
 
-CASES = [(name, name, []) for name in builtin_scenes()] + VARIANTS
+CASES = economy.cases()  # the study's: every built-in scene and its variants, coarse meshes
 
 
 @pytest.fixture(scope="module")
 def built():
     """Inventory and facts of every case, built once (the problems are destroyed)."""
     out = {}
-    for label, spec, extra in CASES:
-        scene = load_scene(spec, COARSE.get(spec, []) + extra)
+    for label, spec, overrides in CASES:
+        scene = load_scene(spec, overrides)
         problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
         out[label] = (scene, problem, inventory(problem))
     yield out
@@ -70,7 +71,11 @@ def test_only_the_declared_physics_is_built(built, label):
         msh.topology.create_entities(1)
         nodes += msh.topology.index_map(1).size_global
     assert inv["displacement_dofs"] == 2 * nodes
-    cells = msh.topology.index_map(2).size_global
+    # The cells: those of the bodies' tags (the gmsh physical groups) that a rank owns,
+    # summed over the ranks; every cell belongs to one body.
+    owned = msh.topology.index_map(2).size_local
+    tagged = problem.mesh_data.cell_tags.indices
+    cells = msh.comm.allreduce(int(np.count_nonzero(tagged < owned)), op=MPI.SUM)
     cell_type = getattr(basix.CellType, msh.topology.cell_name())
     points, _ = basix.make_quadrature(cell_type, problem.qdeg)
     assert inv["cells"] == cells

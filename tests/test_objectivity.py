@@ -9,16 +9,17 @@ each refinement sharpens. Measured: gradient 7452 N -> 7361 N (-1.2 %), local 39
 
 import pytest
 
-from contactdamage.run import run_scene
-from contactdamage.scene import load_scene
+from contactdamage import api
+from contactdamage.studies import objectivity
 
 
 def peak_force(shared_tmp, model: str, level: int) -> float:
-    scene = load_scene("notched_bar", [
-        f'model.regularisation="{model}"', f"geometry.mesh_size={0.02 / 2**level}",
-        "loading.value=2.4e-5", "loading.steps=24", "solver.damage_tolerance=1e-5",
-        "solver.max_step_cuts=2", "output.fields=false", "output.plots=false"])
-    return run_scene(scene, shared_tmp / f"{model}{level}", quiet=True)["peak_force"]
+    """The study's bar and load on the mesh h = l_c / 2^level, in 24 steps (not 48) with 2
+    cuts at most, and the staggered loop for every model."""
+    overrides = objectivity.overrides(model, level, steps=24) + [
+        "solver.max_step_cuts=2", "output.fields=false", "output.plots=false"]
+    return api.run(objectivity.SCENE, shared_tmp / f"{model}{level}",
+                   *overrides).summary["peak_force"]
 
 
 @pytest.mark.parametrize("model", ["gradient", "local"])

@@ -1,27 +1,28 @@
 """Thesis scenes 3 (mesh alignment) and 4 (mesh refinement) in their demos' quick modes.
 
-``demos/mesh_alignment.py --quick`` and ``demos/refinement.py --quick``, with the same
-overrides. Pins the key numbers of both studies (golden values of this code) and checks
-their findings. The golden values are pinned to 1e-4 relative: the staggered loop stops at a
-damage change of 1e-6 (``solver.damage_tolerance``) and SNES at 1e-10 relative, so another
-partition (``mpirun -n 2``) moves them by round-off (measured: 1e-14 on the alignment
-runs), while any change of the formulation, the mesh or the measures moves them by far more.
+``demos/mesh_alignment.py --quick`` and ``demos/refinement.py --quick``: the runs, overrides
+and measures of ``contactdamage.studies.mesh_alignment`` and ``.refinement`` with their
+``QUICK`` options. Pins the key numbers of both studies (golden values of this code) and
+checks their findings. The golden values are pinned to 1e-4 relative: the staggered loop
+stops at a damage change of 1e-6 (``solver.damage_tolerance``) and SNES at 1e-10 relative,
+so another partition (``mpirun -n 2``) moves them by round-off (measured: 1e-14 on the
+alignment runs), while any change of the formulation, the mesh or the measures moves them
+by far more.
 """
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mpi4py import MPI
 
-from contactdamage.post import alignment as al
-from contactdamage.run import run_scene
-from contactdamage.scene import load_scene
+from contactdamage.studies import mesh_alignment, refinement
 
 RTOL = 1e-4
 
 # demos/mesh_alignment.py --quick: mesh size 0.05 m, 5 steps, its 20 MPa.
-ALIGNMENT = ["geometry.mesh_size=0.05", "loading.steps=5", "loading.value=20e6",
-             "output.plots=false"]
+ALIGNMENT = {**mesh_alignment.DEFAULT, **mesh_alignment.QUICK}
 # model -> D_max on the left and right meshes, L2 of D_left - D_right on the common grid.
 ALIGNMENT_GOLDEN = {"local": (0.3887339, 0.5094225, 0.02886773),
                     "gradient": (0.2537117, 0.2571901, 0.01513037)}
@@ -41,16 +42,9 @@ def alignment(tmp_path_factory):
         if model not in cache:
             summaries, fields = {}, {}
             for diagonal in ("left", "right"):
-                scene = load_scene("eccentric_blocks", ALIGNMENT + [
-                    f'model.regularisation="{model}"', f'geometry.diagonal="{diagonal}"'])
-                out = f"{root}/{model}_{diagonal}"
-                summaries[diagonal] = run_scene(scene, out, comm, quiet=True)
-                # One reader: every partition writes the whole mesh's field.
-                fields[diagonal] = comm.bcast(al.read_cell_field(out, "D")
-                                              if comm.rank == 0 else None, root=0)
-            left, right = fields["left"], fields["right"]
-            cache[model] = summaries, al.field_difference(left.centroids, left.values,
-                                                          right.centroids, right.values)
+                _, summaries[diagonal], fields[diagonal] = mesh_alignment.run(
+                    model, diagonal, Path(root) / f"{model}_{diagonal}", ALIGNMENT, comm)
+            cache[model] = summaries, mesh_alignment.left_right(fields["left"], fields["right"])
         return cache[model]
 
     return pair
@@ -79,16 +73,10 @@ def test_the_gradient_model_is_less_steered_by_the_mesh(alignment):
 
 # demos/refinement.py --quick: triangles of h = 0.1 m on eccentric_blocks (5 interface
 # facets, then 10 with h elsewhere), quadrilaterals of 0.2 m then 0.1 m on
-# block_compression_friction shortened by 1 mm; 5 steps.
-REFINEMENT = {
-    ("triangle", "h"): ("eccentric_blocks", ["geometry.mesh_size=0.1"]),
-    ("triangle", "contact h/2"): ("eccentric_blocks", ["geometry.mesh_size=0.1",
-                                                       "geometry.lower_divisions=10"]),
-    ("quadrilateral", "h"): ("block_compression_friction", [
-        "geometry.mesh_size=0.2", 'geometry.cell="quadrilateral"', "loading.value=-1e-3"]),
-    ("quadrilateral", "h/2"): ("block_compression_friction", [
-        "geometry.mesh_size=0.1", 'geometry.cell="quadrilateral"', "loading.value=-1e-3"]),
-}
+# block_compression_friction shortened by 1 mm; 5 steps. The meshes that stand for the
+# thesis's coarse and refined ones.
+REFINEMENT = {**refinement.DEFAULT, **refinement.QUICK}
+REFINEMENT_CASES = [c for c in refinement.cases(REFINEMENT) if c.level is not None]
 # (model, cell) -> (elements, D_max) on the coarse and the refined mesh.
 REFINEMENT_GOLDEN = {
     ("local", "triangle"): ((196, 0.1622342), (280, 0.1949996)),
@@ -104,14 +92,11 @@ def test_refinement_golden_values(tmp_path_factory, model, cell):
     golden ones, and refining does not lower D_max (the thesis's D_max rose by 10-15 %)."""
     root = _shared_folder(tmp_path_factory, "refinement")
     got = []
-    for (c, mesh), (name, overrides) in REFINEMENT.items():
-        if c != cell:
+    for case in REFINEMENT_CASES:
+        if case.cell != cell:
             continue
-        scene = load_scene(name, overrides + [
-            f'model.regularisation="{model}"', "loading.steps=5", "output.plots=false",
-            "output.fields=false"])
-        summary = run_scene(scene, f"{root}/{mesh.replace(' ', '_').replace('/', '')}",
-                            quiet=True)
+        summary = refinement.run(case, model, REFINEMENT["steps"],
+                                 Path(root) / refinement.folder_name(case, model))
         assert summary["converged"], summary["reason"]
         got.append((summary["num_cells"], summary["D_max"]))
     (coarse, fine) = REFINEMENT_GOLDEN[model, cell]

@@ -79,6 +79,7 @@ studies: setup
 	$(PY) demos/objectivity.py --table docs/results
 	$(PY) demos/mesh_alignment.py --table docs/results
 	$(PY) demos/refinement.py --table docs/results
+	$(PY) demos/hertz.py --refinement --table docs/results
 	$(PYTEST) -m slow || [ $$? -eq 5 ]  # exit 5: no slow test collected
 
 bench: setup

@@ -1,7 +1,8 @@
 """Contact against rigid obstacles: Jacobian, patch tests, Hertz, bad input.
 
 The same tests run serially and under ``mpirun -n 2`` (except those marked serial); the
-slow refinement study that fills the table of ``docs/contact.md`` is marked slow.
+slow check that the Hertz errors fall under refinement is marked slow (the table of
+``docs/contact.md`` is a study: ``demos/hertz.py --refinement``, ``make studies``).
 """
 
 import json
@@ -9,7 +10,6 @@ import math
 import subprocess
 import sys
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -344,38 +344,22 @@ def test_hertz_run_writes_contact_outputs(shared_tmp):
 
 
 @pytest.mark.slow
-@pytest.mark.serial
-def test_hertz_refinement_table():
-    """Errors against Hertz for h = a/10 ... a/80, penalty (gamma 100) and Nitsche
-    (theta 1, gamma 100), and the penalty's gamma at h = a/40. Prints the tables of
-    docs/contact.md and writes them to results/hertz_table.md."""
-    a = hertz_study.closed_form(load_scene("hertz"))[0]
-    lines = ["| method | h/a | dofs | a/R | a (edge) | a (fit) | p0 (max) | p0 (fit) |",
-             "|---|---|---|---|---|---|---|---|"]
-    fits = {}
-    for method in ("penalty", "nitsche"):
-        for div in (10, 20, 40, 80):
-            problem = solved(load_scene("hertz", [f'contact.0.method="{method}"',
-                                                  f"geometry.fine_size={a / div}"] + QUIET))
-            e = hertz_study.errors(problem)
-            fits.setdefault(method, []).append(abs(e["a_fit"]) + abs(e["p0_fit"]))
-            lines.append(f"| {method} | 1/{div} | {problem.num_dofs()} | {e['a/R']:.4f} | "
-                         + " | ".join(f"{100 * e[k]:+.3f} %" for k in ("a_edge", "a_fit",
-                                                                       "p0_max", "p0_fit"))
-                         + " |")
-    lines += ["", "| penalty gamma | a (edge) | a (fit) | p0 (max) | p0 (fit) |",
-              "|---|---|---|---|---|"]
-    for gamma in (1, 10, 100, 1000):
-        problem = solved(load_scene("hertz", ['contact.0.method="penalty"',
-                                              f"contact.0.gamma={gamma}",
-                                              f"geometry.fine_size={a / 40}"] + QUIET))
-        e = hertz_study.errors(problem)
-        lines.append(f"| {gamma} | " + " | ".join(f"{100 * e[k]:+.3f} %" for k in (
-            "a_edge", "a_fit", "p0_max", "p0_fit")) + " |")
-    table = "\n".join(lines)
-    print("\n" + table)
-    Path("results").mkdir(exist_ok=True)
-    Path("results/hertz_table.md").write_text(table + "\n")
-    for method, errors in fits.items():
+def test_hertz_errors_fall_under_refinement():
+    """The fitted half-width and peak pressure converge to Hertz under refinement at the
+    contact, penalty (gamma 100) and Nitsche (theta 1): their summed errors |a_fit| + |p0_fit|
+    at h = a/80 are below a third of those at a/10 and below 1e-3.
+
+    Measured (docs/results/hertz_refinement.md): penalty 0.151 % -> 0.035 %, Nitsche
+    0.132 % -> 0.033 %, 4.3 and 4.0 times smaller. The half-width's error is first order from
+    a/20 on, but the coarsest mesh is luckier (its edge falls close to a node) and the fitted
+    p0 levels off near 1e-4 (docs/contact.md), so a third holds with margin where an error
+    that stays put fails it. 1e-3 is three times the measured 3.5e-4 and a tenth of the 1 %
+    that test_hertz_cylinder_on_plane allows at a/39. The table of every size and of the
+    penalty's gamma is a study, ``demos/hertz.py --refinement`` (``make studies``), not this
+    test."""
+    for method in hertz_study.METHODS:
+        errors = [abs(e["a_fit"]) + abs(e["p0_fit"])
+                  for e in (hertz_study.refinement_errors(method, division)
+                            for division in (10, 80))]
         assert errors[-1] < errors[0] / 3, method  # the fitted errors fall with h
         assert errors[-1] < 1e-3, method

@@ -4,8 +4,9 @@ The built-in scene ``hertz`` (a quarter disk in plane strain, refined at the con
 pressure q on its flat top: the full cylinder under the line load ``P = 2 R q``). Measures
 the contact half-width and the peak pressure four ways (the fit and the edge of the nodal
 pressures, the fitted and the largest nodal peak; :mod:`contactdamage.post.hertz`) against
-``a = sqrt(4 P R / (pi E*))``, ``p0 = 2 P / (pi a)``. ``demos/hertz.py`` is its command
-line.
+``a = sqrt(4 P R / (pi E*))``, ``p0 = 2 P / (pi a)``; the refinement study of
+docs/contact.md (h = a/10 ... a/80 for penalty and Nitsche, and the penalty's gamma at
+h = a/40) writes ``hertz_refinement.md``. ``demos/hertz.py`` is its command line.
 
 The measurements read the contact's nodal pressures of the live problem, so the study runs
 the stepper itself (with a results writer for the demo's run).
@@ -30,9 +31,17 @@ from contactdamage.stepping import run_steps
 
 SCENE = "hertz"
 NO_FILES = ["output.fields=false", "output.plots=false"]
+# The refinement study: element sizes at the contact a / division, penalty and Nitsche at
+# the scene's gamma = 100 (Nitsche theta = 1), and the penalty's gamma at one of them.
+METHODS = ("penalty", "nitsche")
+GAMMAS = (1, 10, 100, 1000)
+
 # Options: None keeps the scene file's value (penalty, gamma 100, a/39 at the contact).
-DEFAULT = {"method": None, "gamma": None, "theta": None, "fine_size": None}
-QUICK = {"fine_size": 5e-4}
+DEFAULT = {"method": None, "gamma": None, "theta": None, "fine_size": None,
+           "divisions": (10, 20, 40, 80), "gamma_division": 40}
+QUICK = {"fine_size": 5e-4, "divisions": (10, 20), "gamma_division": 20}
+
+ERRORS = ("a_edge", "a_fit", "p0_max", "p0_fit")  # the four measures, in the tables' order
 
 
 def overrides(settings: dict) -> list[str]:
@@ -130,3 +139,41 @@ def run(settings: dict, out: Path | None = None, comm=MPI.COMM_WORLD,
     if writer:
         writer.finish(result, time.perf_counter() - start)
     return problem, result
+
+
+def refinement_errors(method: str, division: int, gamma: float | None = None,
+                      comm=MPI.COMM_WORLD) -> dict:
+    """The errors (:func:`errors`) and dofs at the element size a / ``division`` at the
+    contact, a the scene's Hertz half-width.
+
+    Raises:
+        RuntimeError: The run did not converge.
+    """
+    a = closed_form(api.scene(SCENE))[0]
+    problem, result = run({"method": method, "gamma": gamma, "fine_size": a / division},
+                          comm=comm)
+    if not result.converged:
+        raise RuntimeError(f"hertz, {method}, h = a/{division}: {result.reason}")
+    out = {"dofs": problem.num_dofs(), **errors(problem)}
+    problem.destroy()
+    return out
+
+
+def refinement_table(settings: dict, comm=MPI.COMM_WORLD) -> list[str]:
+    """The refinement study of docs/contact.md, as markdown lines (collective): the errors
+    for h = a / each of ``settings["divisions"]``, penalty and Nitsche, then the penalty's
+    gamma at h = a / ``settings["gamma_division"]``."""
+    lines = ["| method | h/a | dofs | a/R | a (edge) | a (fit) | p0 (max) | p0 (fit) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for method in METHODS:
+        for division in settings["divisions"]:
+            e = refinement_errors(method, division, comm=comm)
+            lines.append(f"| {method} | 1/{division} | {e['dofs']} | {e['a/R']:.4f} | "
+                         + " | ".join(f"{100 * e[k]:+.3f} %" for k in ERRORS) + " |")
+    lines += ["", "| penalty gamma | a (edge) | a (fit) | p0 (max) | p0 (fit) |",
+              "|---|---|---|---|---|"]
+    for gamma in GAMMAS:
+        e = refinement_errors("penalty", settings["gamma_division"], gamma, comm=comm)
+        lines.append(f"| {gamma} | " + " | ".join(f"{100 * e[k]:+.3f} %" for k in ERRORS)
+                     + " |")
+    return lines

@@ -17,6 +17,7 @@ TEST_APT_PACKAGES := python3-paraview xvfb xauth
 export OMPI_ALLOW_RUN_AS_ROOT := 1
 export OMPI_ALLOW_RUN_AS_ROOT_CONFIRM := 1
 export OMPI_MCA_rmaps_base_oversubscribe := 1
+export PRTE_MCA_rmaps_default_mapping_policy := :oversubscribe
 MPIRUN := mpirun -n 2
 PYTEST := $(PY) -m pytest -q -p no:cacheprovider --color=no
 

@@ -16,10 +16,32 @@ DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
 LEGACY = DOLFINX_VERSION < (0, 7)
 
 if LEGACY:
-    from dolfinx.io import gmshio  # noqa: F401  (re-exported)
+    from dolfinx.io import gmshio
 else:  # pragma: no cover - exercised on Debian 13 only
     import dolfinx.fem.petsc  # noqa: F401
-    from dolfinx.io import gmshio  # noqa: F401
+    from dolfinx.io import gmshio
+
+
+def _shared_facet_partitioner():
+    """0.5 ghosts the cells across partition facets by default; from 0.6 on create_mesh
+    ghosts none unless told. Ours are ghosted on both, as the results were made."""
+    if LEGACY:
+        return {}
+    from dolfinx.mesh import GhostMode, create_cell_partitioner  # pragma: no cover
+
+    return {"partitioner": create_cell_partitioner(GhostMode.shared_facet)}  # pragma: no cover
+
+
+def model_to_mesh(model, comm, rank: int, gdim: int):
+    """(mesh, cell tags, facet tags) of the gmsh ``model`` that lives on ``rank``."""
+    return gmshio.model_to_mesh(model, comm, rank, gdim=gdim, **_shared_facet_partitioner())
+
+
+def create_mesh(comm, cells: np.ndarray, x: np.ndarray, domain):
+    """A mesh from cells and node coordinates (given on one rank), ghosted as on 0.5."""
+    from dolfinx import mesh as dmesh
+
+    return dmesh.create_mesh(comm, cells, x, domain, **_shared_facet_partitioner())
 
 
 def vector_space(mesh, degree: int = 1) -> fem.FunctionSpace:
@@ -51,8 +73,14 @@ def quadrature_points(mesh, degree: int) -> tuple[np.ndarray, np.ndarray]:
     """Reference points and weights of the default quadrature scheme of ``degree``."""
     import basix
 
-    cell = basix.cell.string_to_type(mesh.topology.cell_name())
-    return basix.make_quadrature(cell, degree)
+    return basix.make_quadrature(basix_cell(mesh), degree)
+
+
+def basix_cell(mesh):
+    """The basix cell type of ``mesh`` (one cell type per mesh)."""
+    import basix
+
+    return getattr(basix.CellType, mesh.topology.cell_name())
 
 
 def petsc_vec(function: fem.Function):
@@ -89,6 +117,43 @@ def dofmap_array(space: fem.FunctionSpace) -> np.ndarray:
     if LEGACY:
         return dofmap.list.array.reshape(-1, len(dofmap.cell_dofs(0)))
     return dofmap.list  # pragma: no cover - a 2-D array from 0.7 on
+
+
+def apply_lifting(b, forms: list, bcs: list, x0: list, scale: float) -> None:
+    """b -= scale * A (g - x0) on the rows of the Dirichlet conditions' columns."""
+    import dolfinx.fem.petsc as fem_petsc
+
+    if LEGACY:
+        fem_petsc.apply_lifting(b, forms, bcs=bcs, x0=x0, scale=scale)
+    else:  # pragma: no cover
+        fem_petsc.apply_lifting(b, forms, bcs=bcs, x0=x0, alpha=scale)
+
+
+def set_bc(b, bcs: list, x0=None, scale: float = 1.0) -> None:
+    """b = scale * (g - x0) on the Dirichlet dofs."""
+    import dolfinx.fem.petsc as fem_petsc
+
+    if LEGACY:
+        fem_petsc.set_bc(b, bcs, x0, scale)
+    else:  # pragma: no cover
+        fem_petsc.set_bc(b, bcs, x0, alpha=scale)
+
+
+def snes_solve(snes, x) -> None:
+    """``snes.solve(None, x)``, letting an exception raised in a callback through as itself.
+
+    petsc4py from 3.20 on wraps it in a ``PETSc.Error`` whose cause it is; the solver's own
+    failures (``StepFailure``) must reach the step controller unwrapped.
+    """
+    from petsc4py import PETSc
+
+    try:
+        snes.solve(None, x)
+    except PETSc.Error as error:
+        cause = error.__cause__
+        if cause is not None and not isinstance(cause, PETSc.Error):
+            raise cause from None
+        raise
 
 
 def input_node_indices(mesh) -> np.ndarray:

@@ -188,7 +188,7 @@ class FacetTerms:
         """DG0 copies of E, lambda, mu and D per cell: what the facet terms can evaluate."""
         p = self.problem
         self.W = compat.scalar_space(self.mesh, "DG", 0)
-        self._cell_dofs = self.W.dofmap.list.array
+        self._cell_dofs = compat.dofmap_array(self.W).ravel()
         self.E = fem.Function(self.W, name="E")
         self.lame_lambda = fem.Function(self.W, name="lambda")
         self.lame_mu = fem.Function(self.W, name="mu")
@@ -451,7 +451,7 @@ class _SlaveNodes:
         self.pair_index = np.rint(numbered[self.slave] / self.mass[self.slave]) - 1.0
 
         # The dofs along each owned slave facet (end, [midpoint,] end), for the width.
-        cell_type = basix.cell.string_to_type(msh.topology.cell_name())
+        cell_type = compat.basix_cell(msh)
         ref_facets = basix.topology(cell_type)[tdim - 1]
         num_vertices = len(basix.topology(cell_type)[0])
         msh.topology.create_connectivity(tdim - 1, tdim)

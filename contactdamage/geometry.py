@@ -2,7 +2,8 @@
 
 Every builder names its physical groups: cell groups are bodies (the keys of the scene's
 ``[materials]``), facet groups are boundaries that supports, loads and contact pairs refer to.
-The gmsh model is built on rank 0 only and distributed by ``gmshio.model_to_mesh``.
+The gmsh model is built on rank 0 only and distributed by ``gmshio.model_to_mesh`` (through
+:mod:`compat`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage.compat import gmshio
+from contactdamage import compat
 from contactdamage.scene import Geometry, SceneError
 
 
@@ -520,7 +521,7 @@ def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
             gmsh.finalize()
         raise SceneError(*error)
     try:
-        mesh, cell_tags, facet_tags = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=gdim)
+        mesh, cell_tags, facet_tags = compat.model_to_mesh(gmsh.model, comm, 0, gdim)
     finally:
         if comm.rank == 0:
             gmsh.finalize()

@@ -100,7 +100,7 @@ def _segments(V, facet_tags, tag: int) -> tuple[np.ndarray, np.ndarray]:
     facets = facet_tags.find(tag)
     facets = facets[facets < msh.topology.index_map(fdim).size_local]
     c2v = msh.topology.connectivity(tdim, 0).array
-    dofs = V.dofmap.list.array
+    dofs = compat.dofmap_array(V).ravel()
     vertex_dof = np.full(msh.topology.index_map(0).size_local
                          + msh.topology.index_map(0).num_ghosts, -1, dtype=np.int64)
     vertex_dof[c2v] = dofs  # P1: the cell's dofs follow its vertices

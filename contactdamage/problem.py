@@ -97,7 +97,7 @@ class DamageProblem:
             self.nonlocal_strain = fem.Function(self.Q, name="nonlocal_strain")
         # The point arrays are cell-major (cell c, point q at c * nq + q); so is the
         # Quadrature dofmap of DOLFINx. Check it rather than trust it.
-        if not np.array_equal(self.Q.dofmap.list.array, np.arange(num_points)):
+        if not np.array_equal(compat.dofmap_array(self.Q).ravel(), np.arange(num_points)):
             raise RuntimeError("unexpected Quadrature dof layout")
 
         # Newton on the local model: damage follows u inside the residual, and the Jacobian
@@ -148,7 +148,7 @@ class DamageProblem:
         W = compat.scalar_space(self.mesh, "DG", 0)
         marker = fem.Function(W)
         tags = self.mesh_data.cell_tags
-        dofs = W.dofmap.list.array
+        dofs = compat.dofmap_array(W).ravel()
         marker.x.array[dofs[tags.indices]] = tags.values
         compat.scatter_forward(marker)
         cell_body = marker.x.array[dofs].astype(np.int64)
@@ -631,11 +631,11 @@ class DamageProblem:
         with b.localForm() as b_local:
             b_local.set(0.0)
         fem_petsc.assemble_vector(b, self.residual_form)
-        fem_petsc.apply_lifting(b, [self.jacobian_form], bcs=[self.bcs], x0=[x], scale=-1.0)
+        compat.apply_lifting(b, [self.jacobian_form], [self.bcs], [x], -1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         if self.pairing is not None:
             self.pairing.add_residual(b)
-        fem_petsc.set_bc(b, self.bcs, x, -1.0)
+        compat.set_bc(b, self.bcs, x, -1.0)
 
     def assemble_jacobian(self, A: PETSc.Mat) -> None:
         """The Jacobian at the state last given to :meth:`assemble_residual` into ``A``

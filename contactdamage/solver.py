@@ -432,7 +432,7 @@ class DisplacementSolver:
         if self.kept is not None:
             self.kept.set_atol(self.test.atol)
         guess = self.x.copy() if self.fallback is not None else None
-        self.snes.solve(None, self.x)
+        compat.snes_solve(self.snes, self.x)
         reason = self.snes.getConvergedReason()
         iterations = self.snes.getIterationNumber()
         message = "displacement " + self.test.describe(reason, iterations)
@@ -442,7 +442,7 @@ class DisplacementSolver:
             self.fallback.setTolerances(atol=self.fallback_test.atol)
             if self.fallback_kept is not None:
                 self.fallback_kept.set_atol(self.fallback_test.atol)
-            self.fallback.solve(None, self.x)
+            compat.snes_solve(self.fallback, self.x)
             reason = self.fallback.getConvergedReason()
             its = self.fallback.getIterationNumber()
             iterations += its
@@ -618,7 +618,7 @@ class MonolithicSolver:
         self.snes.setTolerances(atol=self.test.atol)
         if self.kept is not None:
             self.kept.set_atol(self.test.atol)
-        self.snes.solve(None, self.x)
+        compat.snes_solve(self.snes, self.x)
         reason = self.snes.getConvergedReason()
         iterations = self.snes.getIterationNumber()
         if reason <= 0:  # the stepper restores u and eps_bar (problem.restore_history)
@@ -991,6 +991,7 @@ class DamageFixedPoint:
         self.changes: list[float] = []
         self.evaluations = 0
         self.snes_iterations = 0
+        self.failure: StepFailure | None = None
 
     def _gap(self, snes, x, f) -> None:
         p = self.problem
@@ -998,7 +999,14 @@ class DamageFixedPoint:
         frozen = np.clip(x.array_r, lower, p.state.cap[: self.owned])
         p.D.x.array[: self.owned] = frozen
         compat.scatter_forward(p.D)
-        self.snes_iterations += self.displacement.solve()
+        try:
+            self.snes_iterations += self.displacement.solve()
+        except StepFailure as failure:
+            # Not raised through SNES: an exception leaves its vectors locked (petsc4py
+            # 3.20 on). The convergence test stops the loop and solve() raises it.
+            self.failure = failure
+            f.set(0.0)
+            return
         self.evaluations += 1
         p.update_damage()  # Φ: writes the trial damage into p.D
         # The gap is taken from x itself, not from its projection: outside the bounds F then
@@ -1016,6 +1024,8 @@ class DamageFixedPoint:
         return len(c) >= 2 * w and min(c[-w:]) > 0.5 * min(c[:-w])
 
     def _converged(self, snes, it, norms) -> int:
+        if self.failure is not None:
+            return PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_DOMAIN
         if self.change < self.problem.scene.solver.damage_tolerance:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
         if self.evaluations >= self.problem.scene.solver.max_staggered_iterations:
@@ -1037,8 +1047,11 @@ class DamageFixedPoint:
         self.evaluations = self.snes_iterations = 0
         self.change = np.inf
         self.changes = []
+        self.failure = None
         self.x.array = p.D.x.array[: self.owned]
-        self.snes.solve(None, self.x)
+        compat.snes_solve(self.snes, self.x)
+        if self.failure is not None:
+            raise self.failure
         reason = self.snes.getConvergedReason()
         if reason > 0:
             return self.evaluations, self.snes_iterations

@@ -11,9 +11,11 @@ import pytest
 from mpi4py import MPI
 
 # The environment of a run started as a subprocess: Open MPI as root (the project's
-# containers), more ranks than cores, and matplotlib without a display.
+# containers), more ranks than cores (Open MPI 4, Debian 12; Open MPI 5's PRRTE, Debian 13),
+# and matplotlib without a display.
 SUBPROCESS_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-                      OMPI_MCA_rmaps_base_oversubscribe="1", MPLBACKEND="Agg")
+                      OMPI_MCA_rmaps_base_oversubscribe="1",
+                      PRTE_MCA_rmaps_default_mapping_policy=":oversubscribe", MPLBACKEND="Agg")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -59,7 +59,7 @@ def write_weak_bar(path) -> None:
         gmsh.model.setPhysicalName(dim, tag + 1, name)
     for _, c in gmsh.model.getEntities(1):
         xmin, _, _, xmax, _, _ = gmsh.model.getBoundingBox(1, c)
-        n = 1 if xmax - xmin < 1e-9 else (2 if xmax - xmin < 1.01 * LW else 9)
+        n = 1 if xmax - xmin < 1.01 * LW else 9
         gmsh.model.mesh.setTransfiniteCurve(c, n + 1)
     for t in surfaces:
         gmsh.model.mesh.setTransfiniteSurface(t)
@@ -302,7 +302,8 @@ def test_control_with_contact_matches_the_load_controlled_state(shared_tmp):
     assert summary["control"] == pytest.approx(-4e-5, rel=1e-9)
     rows = history(shared_tmp / "ctl")
     lam = rows["load_factor"][-1]
-    plain = load_scene("hertz", coarse + [f"loading.value={30e6 * lam!r}", "loading.steps=4"])
+    plain = load_scene("hertz", coarse + [f"loading.value={float(30e6 * lam)!r}",
+                                          "loading.steps=4"])
     run_scene(plain, shared_tmp / "plain", quiet=True)
     ref = history(shared_tmp / "plain")
     assert rows["displacement"][-1] == pytest.approx(ref["displacement"][-1], rel=1e-8)

@@ -221,14 +221,15 @@ def test_parallel_run_gives_serial_history(tmp_path):
     """mpirun -n 2 reproduces the serial reaction history to 1e-8 relative.
 
     The scene is clamped at the base (non-homogeneous damage) and stops before the peak,
-    where the solution is unique; the staggered tolerance 1e-10 keeps the loop's own error
-    far below 1e-8.
+    where the solution is unique (a 12th step, to 1.2 mm, is at the peak: there the staggered
+    loop stalls on Debian 13's mesh); the staggered tolerance 1e-10 keeps the loop's own
+    error far below 1e-8.
     """
     s, p = _run_serial_and_parallel(tmp_path, [
         "block_compression", "--set", 'supports.0.fix=["x", "y"]',
-        "--set", "loading.value=-1.2e-3", "--set", "loading.steps=12",
+        "--set", "loading.value=-1.1e-3", "--set", "loading.steps=11",
         "--set", "solver.damage_tolerance=1e-10", "--set", "solver.residual_tolerance=1e-9"])
-    assert len(s) == len(p) == 12
+    assert len(s) == len(p) == 11
     np.testing.assert_allclose(p["force"], s["force"], rtol=1e-8)
     np.testing.assert_allclose(p["D_max"], s["D_max"], rtol=1e-8, atol=1e-12)
     assert s["D_max"][-1] > 0.05  # damage did develop

@@ -40,16 +40,28 @@ def test_a_written_mesh_runs_as_the_builtin_one(shared_tmp):
         assert from_file[key] == pytest.approx(builtin[key], rel=1e-6, abs=1e-12), key
 
 
+# The gmsh that wrote meshes/*.msh (Debian 12's). Another gmsh meshes the same geometry a
+# few cells differently (gmsh 4.13, Debian 13: 2812 and 3798 cells for 2810 and 3800).
+MESHES_GMSH = "4.8.0"
+
+
 @pytest.mark.parametrize("name", ["eccentric_blocks", "brazilian"])
 def test_committed_meshes_match_their_scenes(name):
-    """meshes/<name>.msh is the scene's own mesh (``contactdamage mesh <name>``)."""
+    """meshes/<name>.msh is the scene's own mesh (``contactdamage mesh <name>``): the same
+    cells as the scene meshes today with the gmsh that wrote it, within 0.5 % with another
+    (a stale file, for a mesh size changed by 1 %, differs by 2 %)."""
+    import gmsh
+
     builtin = build_mesh(load_scene(name).geometry, MPI.COMM_WORLD)
     stored = build_mesh(_from_file(name, MESHES / f"{name}.msh").geometry, MPI.COMM_WORLD)
     for data in (builtin, stored):
         data.mesh.topology.create_connectivity(2, 0)
     cells = [MPI.COMM_WORLD.allreduce(d.mesh.topology.index_map(2).size_local, op=MPI.SUM)
              for d in (builtin, stored)]
-    assert cells[0] == cells[1]
+    if gmsh.__version__ == MESHES_GMSH:
+        assert cells[0] == cells[1]
+    else:
+        assert cells[0] == pytest.approx(cells[1], rel=5e-3)
     assert stored.bodies == builtin.bodies and stored.boundaries == builtin.boundaries
 
 

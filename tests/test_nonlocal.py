@@ -106,7 +106,7 @@ def _two_body_mesh(comm, n: int, cell_type):
     else:
         x = np.zeros((0, 2))
         cells = np.zeros((0, 3 if cell_type == TRI else 4), dtype=np.int64)
-    mesh = dmesh.create_mesh(comm, cells, x, domain)
+    mesh = compat.create_mesh(comm, cells, x, domain)
     tdim = mesh.topology.dim
     left = dmesh.locate_entities(mesh, tdim, lambda p: p[0] <= INTERFACE + 1e-12)
     values = np.full(compat.num_cells_with_ghosts(mesh), 2, dtype=np.int32)

@@ -134,7 +134,7 @@ def displacement_error(problem):
     X = problem.V.tabulate_dof_coordinates()[:, :2]
     exact = np.column_stack([nu_ * PRESSURE * X[:, 0] / E, -PRESSURE * X[:, 1] / E])
     upper = np.zeros(len(X), dtype=bool)
-    cell_dofs = problem.V.dofmap.list.array.reshape(-1, problem.V.dofmap.dof_layout.num_dofs)
+    cell_dofs = compat.dofmap_array(problem.V)
     upper[cell_dofs[problem.bodies[1].cells].ravel()] = True
     if not nitsche(problem):
         exact[upper, 1] -= PRESSURE / k
@@ -453,7 +453,7 @@ def test_nitsche_symmetry_term_stays_on_the_slave():
         fem_petsc.set_bc(x, problem.bcs)
         f = x.duplicate()
         solver._residual(solver.snes, x, f)
-        dofs = problem.V.dofmap.list.array.reshape(-1, problem.V.dofmap.dof_layout.num_dofs)
+        dofs = compat.dofmap_array(problem.V)
         owned = problem.V.dofmap.index_map.size_local
         sides = []
         for body in problem.bodies:  # lower (master), upper (slave)

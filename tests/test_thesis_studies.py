@@ -24,8 +24,8 @@ RTOL = 1e-4
 # demos/mesh_alignment.py --quick: mesh size 0.05 m, 5 steps, its 20 MPa.
 ALIGNMENT = {**mesh_alignment.DEFAULT, **mesh_alignment.QUICK}
 # model -> D_max on the left and right meshes, L2 of D_left - D_right on the common grid.
-ALIGNMENT_GOLDEN = {"local": (0.3887339, 0.5094225, 0.02886773),
-                    "gradient": (0.2537117, 0.2571901, 0.01513037)}
+ALIGNMENT_GOLDEN = {"local": (0.3887339, 0.5094225, 0.0261942),
+                    "gradient": (0.2537117, 0.2571901, 0.01403722)}
 
 
 def _shared_folder(tmp_path_factory, name: str) -> str:

@@ -27,8 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import griddata
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, cKDTree
 
 
 @dataclass(frozen=True)
@@ -167,13 +166,73 @@ def sample(points: np.ndarray, values: np.ndarray, grid: Grid, method: str = "li
     nodes = np.column_stack([X.ravel(), Y.ravel()])
     if method not in ("linear", "nearest"):
         raise ValueError(f"method must be 'linear' or 'nearest', got {method!r}")
-    out = griddata(points, values, nodes, method=method)
+    nearest = cKDTree(points)
+    out = _linear(points, values, nodes) if method == "linear" else np.full(len(nodes), np.nan)
     missing = np.isnan(out)
-    if missing.any():
-        out[missing] = griddata(points, values, nodes[missing], method="nearest")
+    out[missing] = values[nearest.query(nodes[missing])[1]]
     out = out.reshape(X.shape)
     out[~grid.inside] = np.nan
     return out
+
+
+def _linear(points: np.ndarray, values: np.ndarray, nodes: np.ndarray) -> np.ndarray:
+    """The piecewise-linear interpolant of ``values`` on a Delaunay triangulation of
+    ``points``, at ``nodes``; NaN outside the convex hull.
+
+    Cell centroids of a structured mesh are co-circular four by four: their Delaunay
+    triangulation is then decided by rounding, and qhull versions decide it differently (the
+    L2 difference of the alignment study moved by 10 % between scipy 1.10 and 1.15). The
+    triangles are therefore chosen on the points displaced by 1e-9 of their extent, by an
+    amount that depends on the coordinates alone and is pseudo-random in direction: no four
+    points stay on a circle, and every qhull finds the same triangles. The interpolation
+    itself uses the points as given, so a linear field is reproduced exactly; in the slivers
+    the displacement adds between collinear points on the hull, it is linear along the line
+    through them. Nodes on the hull (outside the displaced one by up to 1e-9) are inside;
+    nodes at a point take its value.
+    """
+    lo = points.min(axis=0)
+    extent = float(np.ptp(points, axis=0).max()) or 1.0
+    phase = np.sin(((points - lo) / extent) @ np.array([[12.9898, 39.346], [78.233, 11.135]]))
+    phase *= 43758.5453
+    tri = Delaunay(points + 1e-9 * extent * (phase - np.floor(phase) - 0.5))
+    simplex = tri.find_simplex(nodes)
+    outside = simplex < 0
+    simplex[outside] = tri.find_simplex(nodes[outside], tol=1e-6)  # the hull, displaced
+    out = np.full(len(nodes), np.nan)
+    found = simplex >= 0
+    s, x = simplex[found], nodes[found]
+    corners = points[tri.simplices[s]]  # (m, 3, 2)
+    edges = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=2)
+    area = np.abs(np.linalg.det(edges))
+    sliver = area <= 1e-6 * np.max(np.abs(edges), axis=(1, 2)) ** 2
+    edges[sliver] = np.eye(2)
+    lam = np.linalg.solve(edges, (x - corners[:, 0])[..., None])[..., 0]
+    v = values[tri.simplices[s]]
+    inner = v[:, 0] + lam[:, 0] * (v[:, 1] - v[:, 0]) + lam[:, 1] * (v[:, 2] - v[:, 0])
+    inner[sliver] = _along_line(corners[sliver], v[sliver], x[sliver])
+    out[found] = inner
+    distance, index = cKDTree(points).query(nodes)
+    at_point = distance <= 1e-12 * extent
+    out[at_point] = values[index[at_point]]
+    return out
+
+
+def _along_line(corners: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Piecewise-linear interpolation along three (nearly) collinear corners, (m, 3, 2), at
+    the projections of ``x``, (m, 2), on their line."""
+    c0 = corners[:, 0]
+    d = corners[np.arange(len(corners)), np.argmax(
+        np.linalg.norm(corners - c0[:, None], axis=2), axis=1)] - c0
+    d /= np.maximum(np.einsum("mi,mi->m", d, d), np.finfo(float).tiny)[:, None]
+    t = np.einsum("mki,mi->mk", corners - c0[:, None], d)
+    tx = np.einsum("mi,mi->m", x - c0, d)
+    order = np.argsort(t, axis=1)
+    t, values = np.take_along_axis(t, order, 1), np.take_along_axis(values, order, 1)
+    a = (tx > t[:, 1]).astype(int)  # the segment [t_a, t_a+1] the projection falls in
+    rows = np.arange(len(t))
+    ta, tb, va, vb = t[rows, a], t[rows, a + 1], values[rows, a], values[rows, a + 1]
+    w = np.clip((tx - ta) / np.where(tb > ta, tb - ta, 1.0), 0.0, 1.0)
+    return va + w * (vb - va)
 
 
 def _norms(diff: np.ndarray, grid: Grid, mean: np.ndarray | None = None) -> Difference:

@@ -5,8 +5,13 @@ Pins the key numbers of the sweep (golden values of this code) and checks the th
 findings. The golden values are pinned to 1e-4 relative: the
 staggered loop stops at a damage change of 1e-6 (``solver.damage_tolerance``) and SNES at
 1e-10 relative, so another partition (``mpirun -n 2``) or platform moves them by ~1e-6,
-while any change of the formulation moves them by far more.
+while any change of the formulation moves them by far more. They are of the quick mesh
+that Debian 12's gmsh (4.8) makes, kept in ``tests/meshes/``: another gmsh meshes the scene
+a few cells differently (732 cells for 730 with gmsh 4.13), which moves the localised local
+run at mu = 0.1 by 7e-4; on the kept mesh Debian 12 and 13 agree to 1e-7.
 """
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +20,9 @@ from contactdamage import api
 from contactdamage.studies import friction_sweep as study
 
 QUIET = ("output.plots=false", "output.fields=false")
+# contactdamage mesh eccentric_blocks --set geometry.mesh_size=0.05 (gmsh 4.8)
+MESH = Path(__file__).parent / "meshes" / "eccentric_blocks_quick.msh"
+KEPT_MESH = ('geometry.generator="file"', f'geometry.path="{MESH}"')
 MUS = (0.1, 0.25, 0.5)
 
 # (model, mu) -> D_max, sigma_yy max (MPa), interface length in slip (m).
@@ -38,7 +46,7 @@ def sweep(tmp_path_factory):
         for mu in MUS:
             overrides = study.overrides(model, mu, study.QUICK)
             out[model, mu] = api.run(study.SCENE, f"{root}/{model}_{mu}", *overrides,
-                                     *QUIET).summary
+                                     *QUIET, *KEPT_MESH).summary
     return out
 
 

@@ -9,17 +9,13 @@ from __future__ import annotations
 import numpy as np
 
 import dolfinx
+import dolfinx.fem.petsc as fem_petsc  # from 0.7 on, dolfinx.fem no longer imports it
 import ufl
 from dolfinx import fem
+from dolfinx.io import gmshio
 
 DOLFINX_VERSION = tuple(int(p) for p in dolfinx.__version__.split(".")[:2])
 LEGACY = DOLFINX_VERSION < (0, 7)
-
-if LEGACY:
-    from dolfinx.io import gmshio
-else:  # pragma: no cover - exercised on Debian 13 only
-    import dolfinx.fem.petsc  # noqa: F401
-    from dolfinx.io import gmshio
 
 
 def _shared_facet_partitioner():
@@ -121,8 +117,6 @@ def dofmap_array(space: fem.FunctionSpace) -> np.ndarray:
 
 def apply_lifting(b, forms: list, bcs: list, x0: list, scale: float) -> None:
     """b -= scale * A (g - x0) on the rows of the Dirichlet conditions' columns."""
-    import dolfinx.fem.petsc as fem_petsc
-
     if LEGACY:
         fem_petsc.apply_lifting(b, forms, bcs=bcs, x0=x0, scale=scale)
     else:  # pragma: no cover
@@ -131,8 +125,6 @@ def apply_lifting(b, forms: list, bcs: list, x0: list, scale: float) -> None:
 
 def set_bc(b, bcs: list, x0=None, scale: float = 1.0) -> None:
     """b = scale * (g - x0) on the Dirichlet dofs."""
-    import dolfinx.fem.petsc as fem_petsc
-
     if LEGACY:
         fem_petsc.set_bc(b, bcs, x0, scale)
     else:  # pragma: no cover

@@ -149,7 +149,8 @@ def sample(points: np.ndarray, values: np.ndarray, grid: Grid, method: str = "li
 
     ``"linear"`` interpolates on the Delaunay triangulation of the points and falls back to
     the nearest point outside their convex hull (the band of nodes between the outer
-    centroids and the boundary); ``"nearest"`` takes the nearest point everywhere.
+    centroids and the boundary), and a node on a point takes its value; ``"nearest"`` takes
+    the nearest point everywhere.
 
     Args:
         points: Sample points, (n, 2).
@@ -166,10 +167,11 @@ def sample(points: np.ndarray, values: np.ndarray, grid: Grid, method: str = "li
     nodes = np.column_stack([X.ravel(), Y.ravel()])
     if method not in ("linear", "nearest"):
         raise ValueError(f"method must be 'linear' or 'nearest', got {method!r}")
-    nearest = cKDTree(points)
     out = _linear(points, values, nodes) if method == "linear" else np.full(len(nodes), np.nan)
-    missing = np.isnan(out)
-    out[missing] = values[nearest.query(nodes[missing])[1]]
+    # The nearest point where the interpolant has no value, and at a node on a point.
+    distance, index = cKDTree(points).query(nodes)
+    take = np.isnan(out) | (distance <= 1e-12 * float(np.ptp(points, axis=0).max()))
+    out[take] = values[index[take]]
     out = out.reshape(X.shape)
     out[~grid.inside] = np.nan
     return out
@@ -187,8 +189,7 @@ def _linear(points: np.ndarray, values: np.ndarray, nodes: np.ndarray) -> np.nda
     points stay on a circle, and every qhull finds the same triangles. The interpolation
     itself uses the points as given, so a linear field is reproduced exactly; in the slivers
     the displacement adds between collinear points on the hull, it is linear along the line
-    through them. Nodes on the hull (outside the displaced one by up to 1e-9) are inside;
-    nodes at a point take its value.
+    through them. Nodes on the hull (outside the displaced one by up to 1e-9) are inside.
     """
     lo = points.min(axis=0)
     extent = float(np.ptp(points, axis=0).max()) or 1.0
@@ -211,9 +212,6 @@ def _linear(points: np.ndarray, values: np.ndarray, nodes: np.ndarray) -> np.nda
     inner = v[:, 0] + lam[:, 0] * (v[:, 1] - v[:, 0]) + lam[:, 1] * (v[:, 2] - v[:, 0])
     inner[sliver] = _along_line(corners[sliver], v[sliver], x[sliver])
     out[found] = inner
-    distance, index = cKDTree(points).query(nodes)
-    at_point = distance <= 1e-12 * extent
-    out[at_point] = values[index[at_point]]
     return out
 
 

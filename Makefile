@@ -21,7 +21,7 @@ export PRTE_MCA_rmaps_default_mapping_policy := :oversubscribe
 MPIRUN := mpirun -n 2
 PYTEST := $(PY) -m pytest -q -p no:cacheprovider --color=no
 
-.PHONY: setup apt apt-test demo demos test test-serial test-mpi lint studies bench stability clean
+.PHONY: setup apt apt-test demo demos test test-serial test-mpi test-trixie lint studies bench stability clean
 
 setup: $(VENV)/.installed
 
@@ -71,6 +71,11 @@ test-serial: setup apt-test
 
 test-mpi: setup
 	$(MPIRUN) $(PYTEST) -m "not slow and not serial"
+
+# The same `make test` on Debian 13 (DOLFINx 0.9.0), in a root built by debootstrap in
+# .trixie/ (kept; TRIXIE_ROOT chooses another folder). Not in .ci/run yet (README).
+test-trixie:
+	bash .ci/trixie
 
 lint: setup
 	@test -x $(VENV)/bin/ruff || $(PY) -m pip install -q --ignore-installed ruff

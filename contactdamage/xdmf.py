@@ -27,7 +27,9 @@ microseconds and the write spans a page boundary (:func:`repair` then cuts it ba
 last whole step). A step therefore costs the same at step 1000 as at step 10
 (``benchmarks/output_cost.py``); rewriting the XML whole at every step cost 5 ms per step
 at 1000 steps and grew with them. The ``.h5`` is open only while a step is written:
-ParaView can open the results during the run. Old steps' data is never rewritten.
+ParaView can open the results during the run. Old steps' data is never rewritten, but the
+``.h5``'s group metadata is: a SIGKILL while a step is appended once (in six Debian 13 runs,
+HDF5 1.14) left an earlier step's group unreachable, a flaw of the one-file layout.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Benchmark: cost of writing the results of one step, for runs of 10, 100 and 1000 steps.
 
-Times ``ResultsWriter.write_step`` (history row, cell means, gathers, ``fields.h5`` append,
+Times ``ResultsWriter.write_step`` (history row, cell means, gathers, the step's ``.h5``,
 ``fields.xdmf`` append) on a real problem whose state is left as it is (no solve:
 only the output is measured), and separately the file part (``TimeSeriesFile.write_step``).
 The first and the last ten steps of each run tell whether the cost grows with the number of
@@ -65,7 +65,7 @@ for n in args.steps:
     times = np.array(times) * 1e3
     files = np.array(file_times[1:]) * 1e3 if comm.rank == 0 else np.zeros(1)  # [0]: t = 0
     if comm.rank == 0:
-        h5 = (folder / "fields.h5").stat().st_size / 1e6
+        h5 = sum(f.stat().st_size for f in (folder / "fields").iterdir()) / 1e6
         xml = (folder / "fields.xdmf").stat().st_size / 1e6
         rows.append((n, times[:10].mean(), times[-10:].mean(), times.mean(),
                      files[:10].mean(), files[-10:].mean(), h5, xml))
@@ -83,9 +83,9 @@ if comm.rank == 0:
     lines = [f"# Output cost per step (block, {num_cells} cells, 13 fields, "
              f"{comm.size} rank(s))", "",
              "`write_step`: history row, cell means, gathers and files; `files`: the "
-             "`fields.h5` append and the `fields.xdmf` append alone. Milliseconds.", "",
+             "step's `fields/step_<n>.h5` and the `fields.xdmf` append alone. Milliseconds.", "",
              "| steps | write_step, first 10 | write_step, last 10 | write_step, mean "
-             "| files, first 10 | files, last 10 | fields.h5 (MB) | fields.xdmf (MB) |",
+             "| files, first 10 | files, last 10 | fields/ (MB) | fields.xdmf (MB) |",
              "|---|---|---|---|---|---|---|---|"]
     lines += [f"| {n} | {a:.2f} | {b:.2f} | {c:.2f} | {d:.2f} | {e:.2f} | {h:.1f} | {x:.2f} |"
               for n, a, b, c, d, e, h, x in rows]

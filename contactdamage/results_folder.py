@@ -17,11 +17,12 @@ from mpi4py import MPI
 from contactdamage.scene import SceneError
 
 CHECKPOINTS = "checkpoint"  # a folder: contactdamage.checkpoint
+FIELDS = "fields"  # a folder: the .h5 files of fields.xdmf (contactdamage.xdmf)
 # Every file a run writes, in the order an earlier run's are removed: the summary first, so
 # that a run stopped while clearing never leaves an old summary next to new fields.
 OUTPUTS = ("summary.json", ".summary.json.partial", CHECKPOINTS, "fields.xdmf",
-           "fields.xdmf.tmp", "fields.h5", "history.csv", "scene.toml", "contact_nodes.csv",
-           "profile.csv", "force_displacement.png", "damage.png")
+           "fields.xdmf.tmp", FIELDS, "fields.h5", "history.csv", "scene.toml",
+           "contact_nodes.csv", "profile.csv", "force_displacement.png", "damage.png")
 # What a run that continues from a checkpoint removes: the summary of the run that ended.
 SUMMARIES = OUTPUTS[:2]
 # Held (flock) by rank 0 for the whole run; holds that rank's pid. Never removed: unlinking
@@ -131,11 +132,12 @@ def _create(path: Path) -> str | None:
 
 def _remove_outputs(path: Path, names: tuple[str, ...]) -> str | None:
     """Rank 0: remove the files ``names`` (of :data:`OUTPUTS`, only those; the checkpoint
-    folder whole); the error or None."""
+    and fields folders whole; ``fields.h5`` is the fields of a run of an earlier version);
+    the error or None."""
     for name in names:
         target = path / name
         try:
-            if name == CHECKPOINTS and target.is_dir() and not target.is_symlink():
+            if name in (CHECKPOINTS, FIELDS) and target.is_dir() and not target.is_symlink():
                 shutil.rmtree(target)
             else:
                 target.unlink(missing_ok=True)

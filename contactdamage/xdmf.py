@@ -1,4 +1,4 @@
-"""The ``fields.xdmf`` + ``fields.h5`` time series: XDMF 3 that ParaView and meshio read whole.
+"""The ``fields.xdmf`` time series: XDMF 3 that ParaView and meshio read whole.
 
 Why not ``dolfinx.io.XDMFFile``: DOLFINx 0.5.2 writes one temporal collection per function
 and rewrites the whole XML at every call; ParaView's default reader then shows the fields as
@@ -7,29 +7,30 @@ collection, and a kill during a rewrite can leave no readable XML at all.
 
 Layout written here (see docs/scenes.md, "What a run writes")::
 
-    fields.h5   /Mesh/geometry      (nodes, gdim) float64, written once
-                /Mesh/topology      (cells, nodes per cell) int64, written once
-                /Step/<n>/<field>   float64: (nodes, 3) vectors, (nodes,) or (cells,) scalars
-    fields.xdmf one <Grid CollectionType="Temporal">, in it one uniform <Grid> per written
-                step, <Time Value="n"> (the step number, 0 the initial state), every field
-                an <Attribute>, the step's load factor (and control) as <Information>.
+    fields.xdmf              one <Grid CollectionType="Temporal">, in it one uniform <Grid>
+                             per written step, <Time Value="n"> (the step number, 0 the
+                             initial state), every field an <Attribute>, the step's load
+                             factor (and control) as <Information>.
+    fields/mesh.h5           /geometry (nodes, gdim) float64, /topology (cells, nodes per
+                             cell) int64: written once, before the first step
+    fields/step_<n>.h5       /<field> float64: (nodes, 3) vectors, (nodes,) or (cells,)
+                             scalars; the step's numbers as attributes of the root group
 
 Nodes are in the order of the input mesh's nodes and cells in the order of its cells (both
-as gmsh gave them to DOLFINx), so a serial and a parallel run write the same file.
+as gmsh gave them to DOLFINx), so a serial and a parallel run write the same files.
 
-Kill-safety and cost: a step's datasets are appended to the ``.h5`` and the file closed
-(which flushes it) before the XML names them, so the XML only ever names complete datasets.
-The XML is created whole (``fields.xdmf.tmp`` then ``os.replace``) and then grows in place:
-each step is one ``pwrite`` of the step's grid followed by the closing tags, over the old
-closing tags. A catchable signal (SIGINT, SIGTERM) never lands inside that system call, so
-the file is always whole; SIGKILL can cut it only if it arrives during those few
-microseconds and the write spans a page boundary (:func:`repair` then cuts it back to its
-last whole step). A step therefore costs the same at step 1000 as at step 10
-(``benchmarks/output_cost.py``); rewriting the XML whole at every step cost 5 ms per step
-at 1000 steps and grew with them. The ``.h5`` is open only while a step is written:
-ParaView can open the results during the run. Old steps' data is never rewritten, but the
-``.h5``'s group metadata is: a SIGKILL while a step is appended once (in six Debian 13 runs,
-HDF5 1.14) left an earlier step's group unreachable, a flaw of the one-file layout.
+Kill-safety and cost: a step's ``.h5`` is written under a temporary name, closed and renamed
+before the XML names it, and never opened for writing again, so the XML only ever names
+complete files that nothing rewrites. (One ``.h5`` for the whole series is not kill-safe:
+HDF5 rewrites the file's group metadata at every append, and a SIGKILL during one append
+left an earlier step's group unreachable in one of six Debian 13 runs.) The XML is created
+whole (``fields.xdmf.tmp`` then ``os.replace``) and then grows in place: each step is one
+``pwrite`` of the step's grid followed by the closing tags, over the old closing tags. A
+catchable signal (SIGINT, SIGTERM) never lands inside that system call, so the file is
+always whole; SIGKILL can cut it only if it arrives during those few microseconds and the
+write spans a page boundary (:func:`repair` then cuts it back to its last whole step). A
+step therefore costs the same at step 1000 as at step 10 (``benchmarks/output_cost.py``).
+No file is open between steps: ParaView can open the results during the run.
 """
 
 from __future__ import annotations
@@ -153,14 +154,25 @@ class GlobalOrder:
 RESERVE_BYTES = 2 ** 18
 
 
+MESH_FILE = "mesh.h5"
+
+
+def step_file(step: int) -> str:
+    """The name of step ``step``'s ``.h5`` in the ``fields`` folder."""
+    return f"step_{step:06d}.h5"
+
+
 class TimeSeriesFile:
-    """The XDMF 3 + HDF5 files of one time series; used on rank 0 only.
+    """The XDMF 3 file and the HDF5 files of one time series; used on rank 0 only.
 
     Args:
-        path: The ``.xdmf`` file; the heavy data goes to the ``.h5`` of the same stem.
+        path: The ``.xdmf`` file; the heavy data goes to the folder of the same stem beside it
+            (``fields/`` for ``fields.xdmf``).
         points: Node coordinates (nodes, gdim).
         cells: Node indices of each cell (cells, nodes per cell), XDMF node order.
         cell_type: XDMF topology type (``Triangle``, ``Quadrilateral``, ...).
+        keep: Continue an existing series (a run continued from a checkpoint), keeping the
+            steps for which it is true; None: start a new one.
     """
 
     def __init__(self, path: str | Path, points: np.ndarray, cells: np.ndarray,
@@ -168,26 +180,26 @@ class TimeSeriesFile:
         import h5py
 
         self.path = Path(path)
-        self.h5_path = self.path.with_suffix(".h5")
+        self.folder = self.path.with_suffix("")
         self._h5py = h5py
         self.num_nodes, self.num_cells = len(points), len(cells)
         if keep is None:
-            with h5py.File(self.h5_path, "w") as h5:
-                h5.create_dataset("Mesh/geometry", data=np.asarray(points, dtype=np.float64))
-                h5.create_dataset("Mesh/topology", data=np.asarray(cells, dtype=np.int64))
-                h5.create_group("Step")
-        h5 = self.h5_path.name  # paths in the XML are relative to it
+            self.folder.mkdir(exist_ok=True)
+            _write_whole(h5py, self.folder / MESH_FILE,
+                         {"geometry": np.asarray(points, dtype=np.float64),
+                          "topology": np.asarray(cells, dtype=np.int64)}, {})
+        mesh = f"{self.folder.name}/{MESH_FILE}"  # paths in the XML are relative to it
         geometry = "XY" if points.shape[1] == 2 else "XYZ"
         # Every step's grid names the same two datasets: the mesh is stored once.
         self._mesh_xml = (
             f'      <Topology TopologyType="{cell_type}" NumberOfElements="{len(cells)}" '
             f'NodesPerElement="{cells.shape[1]}">\n'
             f'        <DataItem Dimensions="{len(cells)} {cells.shape[1]}" NumberType="Int" '
-            f'Precision="8" Format="HDF">{h5}:/Mesh/topology</DataItem>\n'
+            f'Precision="8" Format="HDF">{mesh}:/topology</DataItem>\n'
             f'      </Topology>\n'
             f'      <Geometry GeometryType="{geometry}">\n'
             f'        <DataItem Dimensions="{len(points)} {points.shape[1]}" NumberType="Float" '
-            f'Precision="8" Format="HDF">{h5}:/Mesh/geometry</DataItem>\n'
+            f'Precision="8" Format="HDF">{mesh}:/geometry</DataItem>\n'
             f'      </Geometry>\n')
         self.steps: list[int] = []
         if keep is not None:
@@ -198,46 +210,49 @@ class TimeSeriesFile:
         self._tail_offset = len(_HEAD)
 
     def _resume(self, points: np.ndarray, keep: Callable[[int], bool]) -> None:
-        """Take up an existing series (a run continued from a checkpoint): the steps that
-        ``keep`` refuses are taken out, first from the XML, then from the ``.h5``.
+        """Take up an existing series: the steps that ``keep`` refuses are taken out, first
+        from the XML, then their files (and any file no kept step names) from the folder.
 
         Raises:
-            ValueError: The files are not a series of this mesh, or a kept step's data is
+            ValueError: The files are not a series of this mesh, or a kept step's file is
                 missing.
         """
         repair(self.path)
         data = self.path.read_bytes()
         body = data[len(_HEAD):len(data) - len(_TAIL)]
         grids = [g + _GRID_END for g in body.split(_GRID_END)[:-1]]
+        mesh = self.folder / MESH_FILE
+        if not mesh.exists():
+            raise ValueError(f"{mesh} is missing")
+        with self._h5py.File(mesh, "r") as f:
+            if f["geometry"].shape != np.shape(points):
+                raise ValueError(f"{mesh}: not the mesh of this scene")
         kept = []
-        with self._h5py.File(self.h5_path, "r") as f:
-            if f["Mesh/geometry"].shape != np.shape(points):
-                raise ValueError(f"{self.h5_path}: not the mesh of this scene")
-            for grid in grids:
-                step = int(grid.split(b'<Time Value="', 1)[1].split(b'"', 1)[0])
-                if keep(step):
-                    if f"Step/{step}" not in f:
-                        raise ValueError(f"{self.h5_path}: step {step} is missing")
-                    kept.append((step, grid))
+        for grid in grids:
+            step = int(grid.split(b'<Time Value="', 1)[1].split(b'"', 1)[0])
+            if keep(step):
+                if not (self.folder / step_file(step)).exists():
+                    raise ValueError(f"{self.folder / step_file(step)} is missing")
+                kept.append((step, grid))
         self.steps = [step for step, _ in kept]
         xml = _HEAD + b"".join(grid for _, grid in kept)
         replace_whole(self.path, xml + _TAIL)
         self._tail_offset = len(xml)
-        with self._h5py.File(self.h5_path, "a") as f:
-            for name in list(f["Step"]):
-                if int(name) not in self.steps:
-                    del f["Step"][name]
+        names = {step_file(step) for step in self.steps} | {MESH_FILE}
+        for file in self.folder.iterdir():
+            if file.name not in names:
+                file.unlink()
 
     def write_step(self, step: int, fields: list[tuple[str, str, np.ndarray]],
                    information: dict[str, float]) -> None:
-        """Append one step: its datasets to the ``.h5``, its grid to the XML.
+        """Add one step: its ``.h5`` to the folder, then its grid to the XML.
 
         Args:
             step: The step number (the XDMF time; 0 the initial state), increasing.
             fields: ``(name, center, values)`` in the order to list them; center
                 ``"Node"`` (values (nodes,) or (nodes, 3)) or ``"Cell"`` (values (cells,)).
             information: Extra numbers of the step (load factor, control), as
-                ``<Information>`` and HDF5 attributes of the step's group.
+                ``<Information>`` and HDF5 attributes of the step file's root group.
 
         Raises:
             ValueError: ``step`` does not increase, or a field's shape does not fit its
@@ -246,41 +261,37 @@ class TimeSeriesFile:
         """
         if self.steps and step <= self.steps[-1]:
             raise ValueError(f"step {step} written after step {self.steps[-1]}")
-        checked = []
-        for name, center, values in fields:  # all checked before the file is touched
+        checked = {}
+        for name, center, values in fields:  # all checked before a file is touched
             values = np.asarray(values, dtype=np.float64)
             fits = {"Node": [(self.num_nodes,), (self.num_nodes, 3)],
                     "Cell": [(self.num_cells,)]}.get(center, [])
             if values.shape not in fits:
                 raise ValueError(f"{name}: shape {values.shape} does not fit {center} data "
                                  f"({self.num_nodes} nodes, {self.num_cells} cells)")
-            checked.append((name, center, values))
-        # A disk that cannot take the step is found before the file is touched: HDF5 reports
+            checked[name] = (center, values)
+        # A disk that cannot take the step is found before a file is touched: HDF5 reports
         # a full disk only as ignored errors, and the step's datasets would be broken.
-        need = sum(v.nbytes for _, _, v in checked) + 4096 * (len(checked) + 2) \
+        need = sum(v.nbytes for _, v in checked.values()) + 4096 * (len(checked) + 2) \
             + RESERVE_BYTES
         free = shutil.disk_usage(self.path.parent).free
         if free < need:
             raise OSError(errno.ENOSPC, f"no space left on the device for step {step} "
                                         f"({need} bytes needed, {free} free)", str(self.path))
-        h5 = self.h5_path.name
+        name = step_file(step)
+        _write_whole(self._h5py, self.folder / name,
+                     {key: values for key, (_, values) in checked.items()},
+                     {"step": step, **information})
         attributes = []
-        with self._h5py.File(self.h5_path, "a") as f:
-            group = f.create_group(f"Step/{step}")
-            group.attrs["step"] = step
-            for key, value in information.items():
-                group.attrs[key] = value
-            for name, center, values in checked:
-                group.create_dataset(name, data=values)
-                kind = "Scalar" if values.ndim == 1 else "Vector"
-                dims = " ".join(str(n) for n in values.shape)
-                attributes.append(
-                    f'      <Attribute Name={quoteattr(name)} AttributeType="{kind}" '
-                    f'Center="{center}">\n'
-                    f'        <DataItem Dimensions="{dims}" NumberType="Float" Precision="8" '
-                    f'Format="HDF">{h5}:/Step/{step}/{name}</DataItem>\n'
-                    f'      </Attribute>\n')
-            f.flush()
+        for key, (center, values) in checked.items():
+            kind = "Scalar" if values.ndim == 1 else "Vector"
+            dims = " ".join(str(n) for n in values.shape)
+            attributes.append(
+                f'      <Attribute Name={quoteattr(key)} AttributeType="{kind}" '
+                f'Center="{center}">\n'
+                f'        <DataItem Dimensions="{dims}" NumberType="Float" Precision="8" '
+                f'Format="HDF">{self.folder.name}/{name}:/{key}</DataItem>\n'
+                f'      </Attribute>\n')
         info = "".join(f'      <Information Name={quoteattr(k)} Value="{float(v)!r}"/>\n'
                        for k, v in information.items())
         grid = (f'    <Grid Name="step_{step}" GridType="Uniform">\n'
@@ -296,6 +307,19 @@ class TimeSeriesFile:
             raise OSError(errno.EIO, f"short write of step {step} to the XML", str(self.path))
         self._tail_offset += len(grid)
         self.steps.append(step)
+
+
+def _write_whole(h5py, path: Path, datasets: dict[str, np.ndarray],
+                 attributes: dict[str, float]) -> None:
+    """Write an HDF5 file under ``<name>.tmp``, close it, then rename it to ``path``: a
+    reader (or a kill) finds the whole file or none."""
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        for key, value in attributes.items():
+            f.attrs[key] = value
+        for key, values in datasets.items():
+            f.create_dataset(key, data=values)
+    os.replace(tmp, path)
 
 
 _HEAD = (b'<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'

@@ -254,22 +254,27 @@ def test_xdmf_time_series_is_complete(shared_tmp):
     assert loads == pytest.approx([0, 1 / 3, 2 / 3, 1.0])
     expected = {"displacement", "D", "D_t", "D_c", "equivalent_strain", "sigma_xx", "sigma_yy",
                 "sigma_xy", "sigma_zz", "sigma_1", "sigma_2", "sigma_3", "von_mises"}
-    with h5py.File(shared_tmp / "x" / "fields.h5", "r") as h5:
-        for grid in grids:
-            attributes = {a.get("Name"): a for a in grid.findall("Attribute")}
-            assert set(attributes) == expected
-            for name, attribute in attributes.items():
-                item = attribute.find("DataItem")
-                rows = int(item.get("Dimensions").split()[0])
-                dataset = h5[item.text.split(":", 1)[1]]
-                assert dataset.shape[0] == rows and dataset.dtype == np.float64
-                if name == "displacement":
-                    assert rows == summary["num_dofs"] // 2
-                    assert attribute.get("Center") == "Node"
-                else:
-                    assert rows == summary["num_cells"]
-                    assert attribute.get("Center") == "Cell"
-        # Uniform tension beyond the peak: every cell carries the same, non-zero damage.
-        last = grids[-1].find("Attribute[@Name='D']/DataItem").text
-        d = h5[last.split(":", 1)[1]][:]
-        assert d.min() > 0.5 and np.ptp(d) < 1e-10
+
+    def dataset(item) -> np.ndarray:
+        """The array an XDMF DataItem names (``file:/path``, relative to the XML)."""
+        file, path = item.text.split(":", 1)
+        with h5py.File(shared_tmp / "x" / file, "r") as h5:
+            return h5[path][()]
+
+    for grid in grids:
+        attributes = {a.get("Name"): a for a in grid.findall("Attribute")}
+        assert set(attributes) == expected
+        for name, attribute in attributes.items():
+            item = attribute.find("DataItem")
+            rows = int(item.get("Dimensions").split()[0])
+            data = dataset(item)
+            assert data.shape[0] == rows and data.dtype == np.float64
+            if name == "displacement":
+                assert rows == summary["num_dofs"] // 2
+                assert attribute.get("Center") == "Node"
+            else:
+                assert rows == summary["num_cells"]
+                assert attribute.get("Center") == "Cell"
+    # Uniform tension beyond the peak: every cell carries the same, non-zero damage.
+    d = dataset(grids[-1].find("Attribute[@Name='D']/DataItem"))
+    assert d.min() > 0.5 and np.ptp(d) < 1e-10

@@ -114,21 +114,26 @@ def test_mesh_is_written_once(shared_tmp):
     grids = domain.findall("Grid/Grid")
     assert len(grids) == 6 and all(g.get("GridType") == "Uniform" for g in grids)
     for grid in grids:
-        assert grid.find("Geometry/DataItem").text == "fields.h5:/Mesh/geometry"
-        assert grid.find("Topology/DataItem").text == "fields.h5:/Mesh/topology"
+        assert grid.find("Geometry/DataItem").text == "fields/mesh.h5:/geometry"
+        assert grid.find("Topology/DataItem").text == "fields/mesh.h5:/topology"
+        step = int(grid.find("Time").get("Value"))
+        for item in grid.findall("Attribute/DataItem"):
+            assert item.text.startswith(f"fields/step_{step:06d}.h5:/")
         for item in grid.iter("DataItem"):
             assert item.get("Format") == "HDF" and item.get("Precision") == "8"
         for item in grid.findall("Attribute/DataItem"):
             assert item.get("NumberType") == "Float"
-    with h5py.File(shared_tmp / "m" / "fields.h5", "r") as h5:
-        assert set(h5) == {"Mesh", "Step"}
-        assert set(h5["Mesh"]) == {"geometry", "topology"}
-        assert sorted(h5["Step"], key=int) == [str(n) for n in range(6)]
-        for step in h5["Step"].values():
-            assert set(step) == CELL_FIELDS | {"displacement"}
-            assert step.attrs["step"] == int(step.name.rsplit("/", 1)[1])
-        n = len(h5["Mesh/geometry"])
-        assert h5["Mesh/topology"][()].min() == 0 and h5["Mesh/topology"][()].max() == n - 1
+    folder = shared_tmp / "m" / "fields"
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "mesh.h5", *(f"step_{n:06d}.h5" for n in range(6))]
+    with h5py.File(folder / "mesh.h5", "r") as h5:
+        assert set(h5) == {"geometry", "topology"}
+        n = len(h5["geometry"])
+        assert h5["topology"][()].min() == 0 and h5["topology"][()].max() == n - 1
+    for n in range(6):
+        with h5py.File(folder / f"step_{n:06d}.h5", "r") as h5:
+            assert set(h5) == CELL_FIELDS | {"displacement"}
+            assert h5.attrs["step"] == n
 
 
 @pytest.mark.serial
@@ -145,17 +150,20 @@ def test_serial_and_parallel_files_are_the_same(tmp_path):
         assert done.returncode == 0, done.stderr
     s, p = tmp_path / "s", tmp_path / "p"
     assert (s / "fields.xdmf").read_text() == (p / "fields.xdmf").read_text()
-    with h5py.File(s / "fields.h5", "r") as a, h5py.File(p / "fields.h5", "r") as b:
-        for name in ("Mesh/geometry", "Mesh/topology"):
+    with h5py.File(s / "fields/mesh.h5", "r") as a, h5py.File(p / "fields/mesh.h5", "r") as b:
+        for name in ("geometry", "topology"):
             np.testing.assert_array_equal(a[name][()], b[name][()])
-        for step in a["Step"]:
-            fields = {name: a["Step"][step][name][()] for name in a["Step"][step]}
+    steps = sorted(f.name for f in (s / "fields").glob("step_*.h5"))
+    assert steps == sorted(f.name for f in (p / "fields").glob("step_*.h5")) and steps
+    for step in steps:
+        with h5py.File(s / "fields" / step, "r") as a, h5py.File(p / "fields" / step, "r") as b:
+            fields = {name: a[name][()] for name in a}
             # Rounding is relative to the stress level, also for a component that is ~0.
             stress = max(np.abs(v).max() for k, v in fields.items()
                          if k.startswith("sigma") or k == "von_mises")
             for name, x in fields.items():
                 scale = stress if name.startswith("sigma") else np.abs(x).max()
-                np.testing.assert_allclose(b["Step"][step][name][()], x, rtol=0,
+                np.testing.assert_allclose(b[name][()], x, rtol=0,
                                            atol=1e-9 * max(scale, 1e-300), err_msg=name)
 
 
@@ -318,7 +326,7 @@ def test_rerun_removes_the_earlier_outputs_only(shared_tmp):
     assert (out / "notes.txt").read_text() == "old\n"
     assert (out / "other.png").read_text() == "old\n"
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        [LOCK_NAME, "checkpoint", "fields.h5", "fields.xdmf", "history.csv", "notes.txt",
+        [LOCK_NAME, "checkpoint", "fields", "fields.xdmf", "history.csv", "notes.txt",
          "other.png", "scene.toml", "summary.json"])
 
 
@@ -360,6 +368,51 @@ def test_time_series_file_rejects_bad_steps(tmp_path):
         series.write_step(1, [("b", "Cell", np.zeros(3))], {})
     with pytest.raises(ValueError, match="does not fit Node"):
         series.write_step(2, [("u", "Node", np.zeros((3, 2)))], {})
+
+
+def test_a_step_in_progress_never_touches_the_steps_before(tmp_path, monkeypatch):
+    """The Debian 13 failure (a SIGKILL during one append made an earlier step unreadable)
+    cannot happen: a written step's file is never opened again, byte for byte and by inode,
+    and a step cut before its rename leaves only a ``.tmp`` that the XML does not name and a
+    continued series removes."""
+    import meshio
+
+    from contactdamage import xdmf
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    path = tmp_path / f"t{MPI.COMM_WORLD.rank}.xdmf"
+    series = TimeSeriesFile(path, points, np.array([[0, 1, 2]]), "Triangle")
+    folder = path.with_suffix("")
+    series.write_step(0, [("a", "Node", np.zeros(3))], {"load_factor": 0.0})
+    first = folder / xdmf.step_file(0)
+    before = (first.read_bytes(), first.stat().st_ino, first.stat().st_mtime_ns,
+              (folder / xdmf.MESH_FILE).read_bytes())
+    for step in (1, 2):
+        series.write_step(step, [("a", "Node", np.full(3, step))], {"load_factor": step})
+
+    class Killed(BaseException):
+        pass
+
+    def killed(source, target):  # the process dies between the step file's close and rename
+        raise Killed
+
+    with monkeypatch.context() as patch:
+        patch.setattr(xdmf.os, "replace", killed)
+        with pytest.raises(Killed):
+            series.write_step(3, [("a", "Node", np.full(3, 3.0))], {"load_factor": 3.0})
+    assert (first.read_bytes(), first.stat().st_ino, first.stat().st_mtime_ns,
+            (folder / xdmf.MESH_FILE).read_bytes()) == before
+    assert (folder / (xdmf.step_file(3) + ".tmp")).exists()
+    with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
+        reader.read_points_cells()
+        assert [reader.read_data(k)[1]["a"][0] for k in range(reader.num_steps)] == [0, 1, 2]
+    # A continued series keeps what it is told to, and nothing else.
+    TimeSeriesFile(path, points, np.array([[0, 1, 2]]), "Triangle", keep=lambda n: n <= 1)
+    assert sorted(f.name for f in folder.iterdir()) == [
+        xdmf.MESH_FILE, xdmf.step_file(0), xdmf.step_file(1)]
+    with meshio.xdmf.TimeSeriesReader(str(path)) as reader:
+        reader.read_points_cells()
+        assert reader.num_steps == 2
 
 
 def test_torn_xml_is_repaired_to_its_whole_steps(tmp_path):

@@ -70,19 +70,19 @@ def assert_same_run(a, b) -> None:
         assert sa["snes_iterations"] == sb["snes_iterations"]
     for key in ("D_max", "peak_force", "energy_error", "load_factor"):
         assert sb[key] == pytest.approx(sa[key], rel=RTOL, abs=1e-300), key
-    if not (a / "fields.h5").exists():
+    if not (a / "fields").exists():
         return
     assert (a / "fields.xdmf").read_bytes() == (b / "fields.xdmf").read_bytes()
-    with h5py.File(a / "fields.h5") as fa, h5py.File(b / "fields.h5") as fb:
-        assert sorted(fa["Step"], key=int) == sorted(fb["Step"], key=int)
-        last = max(fa["Step"], key=int)
+    files = sorted(f.name for f in (a / "fields").iterdir())
+    assert files == sorted(f.name for f in (b / "fields").iterdir())
+    with h5py.File(a / "fields" / files[-1]) as fa, h5py.File(b / "fields" / files[-1]) as fb:
         # A stress's scale is the largest stress (sigma_zz is round-off in plane stress).
-        stress = max(np.max(np.abs(data[()])) for name, data in fa["Step"][last].items()
+        stress = max(np.max(np.abs(data[()])) for name, data in fa.items()
                      if name.startswith("sigma"))
-        for name, data in fa["Step"][last].items():
+        for name, data in fa.items():
             ref = data[()]
             scale = stress if name.startswith("sigma") else max(np.max(np.abs(ref)), 1e-300)
-            np.testing.assert_allclose(fb["Step"][last][name][()], ref, rtol=0,
+            np.testing.assert_allclose(fb[name][()], ref, rtol=0,
                                        atol=RTOL * scale, err_msg=name)
 
 

@@ -15,7 +15,7 @@ nonlocal model weakens that. Its evidence is by eye; these functions put numbers
 - :func:`asymmetry`: ``D(x, y) - D(2a - x, y)`` of one field about the vertical axis x = a.
 
 The points are typically cell centroids with cell-mean damage: :func:`read_cell_field` gets
-them from a results folder (``fields.xdmf`` + ``fields.h5``), :func:`cell_field` from a live
+them from a results folder (``fields.xdmf`` and its ``fields/``), :func:`cell_field` from a live
 :class:`contactdamage.problem.DamageProblem`. Everything except those readers is numpy and
 scipy only, importable without DOLFINx.
 """

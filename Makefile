@@ -73,7 +73,7 @@ test-mpi: setup
 	$(MPIRUN) $(PYTEST) -m "not slow and not serial"
 
 # The same `make test` on Debian 13 (DOLFINx 0.9.0), in a root built by debootstrap in
-# .trixie/ (kept; TRIXIE_ROOT chooses another folder). Not in .ci/run yet (README).
+# .trixie/ (kept; TRIXIE_ROOT chooses another folder); the second leg of .ci/run.
 test-trixie:
 	bash .ci/trixie
 

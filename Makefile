@@ -94,6 +94,8 @@ bench: setup
 	$(PY) benchmarks/blas.py
 	$(PY) benchmarks/newton_cost.py
 	$(PY) benchmarks/linear_solvers.py
+	$(PY) benchmarks/pareto_hertz.py
+	$(PY) benchmarks/pareto_notched_bar.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

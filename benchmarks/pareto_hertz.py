@@ -21,7 +21,6 @@ Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
 import argparse
 import json
 import logging
-import math
 import time
 from pathlib import Path
 
@@ -31,7 +30,7 @@ from mpi4py import MPI
 
 from contactdamage.geometry import build_mesh
 from contactdamage.post import hertz
-from contactdamage.post.tables import write_csv
+from contactdamage.post.tables import fastest_within, pareto, write_csv
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
@@ -109,16 +108,6 @@ def error(row: dict) -> float:
     return max(abs(row["err_a"]), abs(row["err_p0"]))
 
 
-def pareto(points: list[dict]) -> list[dict]:
-    """The points that no other point beats in both solve time and error."""
-    front, best = [], math.inf
-    for r in sorted(points, key=lambda r: (r["solve_s"], error(r))):
-        if error(r) < best:
-            front.append(r)
-            best = error(r)
-    return front
-
-
 if comm.rank == 0:
     import matplotlib
 
@@ -133,7 +122,7 @@ if comm.rank == 0:
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
     measures = (("err_a", "|error of a|"), ("err_p0", "|error of p0|"),
                 ("profile", "max |p - p_H| / p0 (x < 1.5 a)"))
-    front = pareto([r for r in rows if r["converged"]])
+    front = pareto([r for r in rows if r["converged"]], error)
     for ax, (key, label) in zip(axes, measures, strict=True):
         for method in dict.fromkeys(r["method"] for r in everything):
             mine = [r for r in everything if r["method"] == method and r["converged"]]
@@ -167,14 +156,9 @@ if comm.rank == 0:
                      f"{100 * r['err_p0']:+.3f} % | {r['profile']:.4f} |")
     lines += ["", "## Which method to pick", "",
               "The fastest run whose a and p0 errors are both within the target:", ""]
-    for target in TARGETS:
-        within = [r for r in rows if r["converged"] and error(r) <= target]
-        if within:
-            r = min(within, key=lambda r: r["solve_s"])
-            lines.append(f"- {100 * target:g} %: {r['method']} at element size "
-                         f"{r['fine_size']:.3g} m ({r['dofs']} dofs, {r['solve_s']:.2f} s)")
-        else:
-            lines.append(f"- {100 * target:g} %: none of these runs")
+    lines += fastest_within([r for r in rows if r["converged"]], error, TARGETS,
+                            lambda r: f"{r['method']} at element size {r['fine_size']:.3g} m "
+                                      f"({r['dofs']} dofs, {r['solve_s']:.2f} s)")
     lines += ["", "Pareto front (no other run is both faster and more accurate): " + "; ".join(
         f"{r['method']} at {r['fine_size']:.3g} m" for r in front) + "."]
     (folder / "pareto_hertz.md").write_text("\n".join(lines) + "\n")

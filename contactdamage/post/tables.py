@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import csv
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -70,3 +72,25 @@ def write_markdown(lines: list[str], path: Path) -> None:
     text = "\n".join(lines) + "\n"
     path.write_text(text)
     print(text, end="")
+
+
+def pareto(points: list[dict], error: Callable[[dict], float],
+           time_key: str = "solve_s") -> list[dict]:
+    """The points that no other point beats in both time and error, fastest first."""
+    front, best = [], math.inf
+    for r in sorted(points, key=lambda r: (r[time_key], error(r))):
+        if error(r) < best:
+            front.append(r)
+            best = error(r)
+    return front
+
+
+def fastest_within(points: list[dict], error: Callable[[dict], float], targets: tuple,
+                   describe: Callable[[dict], str], time_key: str = "solve_s") -> list[str]:
+    """Markdown bullets: for each target, the fastest point whose error is within it."""
+    lines = []
+    for target in targets:
+        within = [r for r in points if error(r) <= target]
+        best = min(within, key=lambda r: r[time_key]) if within else None
+        lines.append(f"- {100 * target:g} %: " + (describe(best) if best else "none of these runs"))
+    return lines

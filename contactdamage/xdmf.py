@@ -38,7 +38,8 @@ from __future__ import annotations
 import errno
 import os
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -177,17 +178,14 @@ class TimeSeriesFile:
 
     def __init__(self, path: str | Path, points: np.ndarray, cells: np.ndarray,
                  cell_type: str, keep: Callable[[int], bool] | None = None):
-        import h5py
-
         self.path = Path(path)
         self.folder = self.path.with_suffix("")
-        self._h5py = h5py
         self.num_nodes, self.num_cells = len(points), len(cells)
         if keep is None:
             self.folder.mkdir(exist_ok=True)
-            _write_whole(h5py, self.folder / MESH_FILE,
-                         {"geometry": np.asarray(points, dtype=np.float64),
-                          "topology": np.asarray(cells, dtype=np.int64)}, {})
+            _write_h5(self.folder / MESH_FILE,
+                      {"geometry": np.asarray(points, dtype=np.float64),
+                       "topology": np.asarray(cells, dtype=np.int64)}, {})
         mesh = f"{self.folder.name}/{MESH_FILE}"  # paths in the XML are relative to it
         geometry = "XY" if points.shape[1] == 2 else "XYZ"
         # Every step's grid names the same two datasets: the mesh is stored once.
@@ -217,6 +215,8 @@ class TimeSeriesFile:
             ValueError: The files are not a series of this mesh, or a kept step's file is
                 missing.
         """
+        import h5py
+
         repair(self.path)
         data = self.path.read_bytes()
         body = data[len(_HEAD):len(data) - len(_TAIL)]
@@ -224,7 +224,7 @@ class TimeSeriesFile:
         mesh = self.folder / MESH_FILE
         if not mesh.exists():
             raise ValueError(f"{mesh} is missing")
-        with self._h5py.File(mesh, "r") as f:
+        with h5py.File(mesh, "r") as f:
             if f["geometry"].shape != np.shape(points):
                 raise ValueError(f"{mesh}: not the mesh of this scene")
         kept = []
@@ -278,10 +278,9 @@ class TimeSeriesFile:
         if free < need:
             raise OSError(errno.ENOSPC, f"no space left on the device for step {step} "
                                         f"({need} bytes needed, {free} free)", str(self.path))
-        name = step_file(step)
-        _write_whole(self._h5py, self.folder / name,
-                     {key: values for key, (_, values) in checked.items()},
-                     {"step": step, **information})
+        file = step_file(step)
+        _write_h5(self.folder / file, {key: values for key, (_, values) in checked.items()},
+                  {"step": step, **information})
         attributes = []
         for key, (center, values) in checked.items():
             kind = "Scalar" if values.ndim == 1 else "Vector"
@@ -290,7 +289,7 @@ class TimeSeriesFile:
                 f'      <Attribute Name={quoteattr(key)} AttributeType="{kind}" '
                 f'Center="{center}">\n'
                 f'        <DataItem Dimensions="{dims}" NumberType="Float" Precision="8" '
-                f'Format="HDF">{self.folder.name}/{name}:/{key}</DataItem>\n'
+                f'Format="HDF">{self.folder.name}/{file}:/{key}</DataItem>\n'
                 f'      </Attribute>\n')
         info = "".join(f'      <Information Name={quoteattr(k)} Value="{float(v)!r}"/>\n'
                        for k, v in information.items())
@@ -309,17 +308,15 @@ class TimeSeriesFile:
         self.steps.append(step)
 
 
-def _write_whole(h5py, path: Path, datasets: dict[str, np.ndarray],
-                 attributes: dict[str, float]) -> None:
-    """Write an HDF5 file under ``<name>.tmp``, close it, then rename it to ``path``: a
-    reader (or a kill) finds the whole file or none."""
-    tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
+def _write_h5(path: Path, datasets: dict[str, np.ndarray], attributes: dict[str, float]) -> None:
+    """Write an HDF5 file whole (:func:`_renamed_into_place`)."""
+    import h5py
+
+    with _renamed_into_place(path) as tmp, h5py.File(tmp, "w") as f:
         for key, value in attributes.items():
             f.attrs[key] = value
         for key, values in datasets.items():
             f.create_dataset(key, data=values)
-    os.replace(tmp, path)
 
 
 _HEAD = (b'<?xml version="1.0"?>\n<Xdmf Version="3.0">\n  <Domain>\n'
@@ -352,8 +349,16 @@ def repair(path: str | Path) -> int:
     return len(data) - keep
 
 
+@contextmanager
+def _renamed_into_place(path: Path) -> Iterator[Path]:
+    """Yields ``<name>.tmp`` for the block to write (and close), then renames it to
+    ``path``: a reader, or a kill, finds the whole file or none."""
+    tmp = path.with_name(path.name + ".tmp")
+    yield tmp
+    os.replace(tmp, path)
+
+
 def replace_whole(path: Path, data: bytes) -> None:
     """Write ``path`` atomically (``<name>.tmp`` then a rename): a reader sees all or none."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    with _renamed_into_place(path) as tmp:
+        tmp.write_bytes(data)

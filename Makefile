@@ -96,6 +96,7 @@ bench: setup
 	$(PY) benchmarks/linear_solvers.py
 	$(PY) benchmarks/pareto_hertz.py
 	$(PY) benchmarks/pareto_notched_bar.py
+	$(PY) benchmarks/pareto_mindlin.py
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

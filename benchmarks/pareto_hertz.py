@@ -30,7 +30,7 @@ from mpi4py import MPI
 
 from contactdamage.geometry import build_mesh
 from contactdamage.post import hertz
-from contactdamage.post.tables import fastest_within, pareto, write_csv
+from contactdamage.post.tables import pareto, which_to_pick, write_csv
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
 from contactdamage.stepping import run_steps
@@ -154,12 +154,6 @@ if comm.rank == 0:
         lines.append(f"| {r['method']}{ok} | {r['fine_size']:.3g} | {r['dofs']} | {r['newton']} "
                      f"| {r['solve_s']:.2f} | {100 * r['err_a']:+.3f} % | "
                      f"{100 * r['err_p0']:+.3f} % | {r['profile']:.4f} |")
-    lines += ["", "## Which method to pick", "",
-              "The fastest run whose a and p0 errors are both within the target:", ""]
-    lines += fastest_within([r for r in rows if r["converged"]], error, TARGETS,
-                            lambda r: f"{r['method']} at element size {r['fine_size']:.3g} m "
-                                      f"({r['dofs']} dofs, {r['solve_s']:.2f} s)")
-    lines += ["", "Pareto front (no other run is both faster and more accurate): " + "; ".join(
-        f"{r['method']} at {r['fine_size']:.3g} m" for r in front) + "."]
+    lines += ["", *which_to_pick(rows, error, TARGETS, "a and p0 errors are both")]
     (folder / "pareto_hertz.md").write_text("\n".join(lines) + "\n")
     print(f"written {folder / 'pareto_hertz.md'}")

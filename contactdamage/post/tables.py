@@ -94,3 +94,26 @@ def fastest_within(points: list[dict], error: Callable[[dict], float], targets: 
         best = min(within, key=lambda r: r[time_key]) if within else None
         lines.append(f"- {100 * target:g} %: " + (describe(best) if best else "none of these runs"))
     return lines
+
+
+def which_to_pick(points: list[dict], error: Callable[[dict], float], targets: tuple,
+                  measure: str) -> list[str]:
+    """The markdown section of a benchmark over methods (``method``) and element sizes
+    (``fine_size``): the fastest converged point within each target (:func:`fastest_within`),
+    then the Pareto front.
+
+    Args:
+        points: The runs (``method``, ``fine_size``, ``dofs``, ``solve_s``, ``converged``).
+        error: The error a point is judged by.
+        targets: The errors to reach.
+        measure: What the error is, in words ("c error", "a and p0 errors are both").
+    """
+    converged = [r for r in points if r["converged"]]
+    lines = ["## Which method to pick", "", f"The fastest run whose {measure} within the target:",
+             ""]
+    lines += fastest_within(converged, error, targets,
+                            lambda r: f"{r['method']} at element size {r['fine_size']:.3g} m "
+                                      f"({r['dofs']} dofs, {r['solve_s']:.2f} s)")
+    return lines + ["", "Pareto front (no other run is both faster and more accurate): "
+                    + "; ".join(f"{r['method']} at {r['fine_size']:.3g} m"
+                                for r in pareto(converged, error)) + "."]

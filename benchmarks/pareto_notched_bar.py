@@ -35,8 +35,9 @@ from contactdamage.scene import load_scene
 from contactdamage.studies import objectivity
 
 METHODS = {
-    "gradient, staggered + Anderson": ['model.regularisation="gradient"'],
-    "gradient, staggered plain": ['model.regularisation="gradient"',
+    "gradient, staggered + Anderson": ['model.regularisation="gradient"',
+                                       'solver.scheme="staggered"'],
+    "gradient, staggered plain": ['model.regularisation="gradient"', 'solver.scheme="staggered"',
                                   'solver.damage_acceleration="none"'],
     "gradient, monolithic Newton": ['model.regularisation="gradient"', 'solver.scheme="newton"'],
     "integral, staggered + Anderson": ['model.regularisation="integral"'],

@@ -91,8 +91,8 @@ def friction_cells() -> list[tuple]:
 
 
 SCHEMES = {
-    "staggered plain": ['solver.damage_acceleration="none"'],
-    "staggered Anderson": [],
+    "staggered plain": ['solver.scheme="staggered"', 'solver.damage_acceleration="none"'],
+    "staggered Anderson": ['solver.scheme="staggered"'],
     "newton, load control": ['solver.scheme="newton"', 'solver.path="load"'],
     "newton, dissipation control": ['solver.scheme="newton"'],
 }
@@ -118,7 +118,7 @@ def scheme_cells() -> list[tuple]:
                       150, None))
     cells += [("regularisation", "notched_bar", f"{model}, staggered Anderson",
                [f'model.regularisation="{model}"', "geometry.mesh_size=0.01",
-                "loading.value=4e-5", "loading.steps=20"], 120, None)
+                "loading.value=4e-5", "loading.steps=20", 'solver.scheme="staggered"'], 120, None)
               for model in ("local", "gradient", "integral")]
     return cells
 

@@ -335,6 +335,7 @@ class ResultsWriter:
             "peak_force": max(forces, default=0.0),
             # The worst step of the energy balance (contactdamage.energy): small on a path.
             "energy_error": max((r.energy_error for r in result.history), default=0.0),
+            "warnings": result.warnings,
             **({"control": result.history[-1].control if result.history else 0.0}
                if p.scene.control is not None else {}),
             **contact,

@@ -53,6 +53,12 @@ LIMIT_GAP = 5e-3
 # ARC_FRACTION of the stored energy a step). The homogeneous block's first damaging step
 # dissipates 0.12 of it; the weak-band bar's jump twelve times it.
 JUMP_FRACTION = 0.5
+# A step that damages and leaves the energy balance missing more than this fraction of the
+# external work has jumped (a far branch reached by a load step): the run says so. On a path
+# the balance holds to 1.5e-2 at worst (the Brazilian test's steepest drop,
+# docs/stability.md); elastic Hertz's first contact step misses 5 % (the trapezoidal work of
+# its stiffening force), which is why only a step that dissipates is judged.
+JUMP_WARNING = 0.05
 ARC_FRACTION = 0.02
 
 # A run creeps, and stops, when its last CREEP_WINDOW converged steps together made less
@@ -96,9 +102,27 @@ class RunResult:
     history: list[StepRecord] = field(default_factory=list)
     cuts: int = 0
     linear: linear.SolveCounts = field(default_factory=linear.SolveCounts)
+    warnings: list[str] = field(default_factory=list)
 
 
 # --- words for a stop ---------------------------------------------------------------------
+
+def _jump_warning(record: StepRecord, before: StepRecord | None, solver) -> str:
+    """Words for a converged step (after the step ``before``) whose energy balance says the
+    path jumped ("" if it did not): it dissipated by damage, and more than
+    :data:`JUMP_WARNING` of the external work is unaccounted for."""
+    dissipated = record.damage_dissipation - (before.damage_dissipation if before else 0.0)
+    if not (record.energy_error > JUMP_WARNING and dissipated > 0):  # NaN: no balance
+        return ""
+    if solver.scheme == "staggered":
+        hint = ('solver.scheme = "newton" follows it with dissipation control (local and '
+                "gradient models), or [control] with the staggered scheme")
+    else:
+        hint = 'solver.path = "auto" lets dissipation control follow it'
+    return (f"the energy balance misses {100 * record.energy_error:.0f} % of the external work "
+            f"from step {record.step} (load factor {record.load_factor:.6g}) on: that step "
+            f"jumped across a snap-back, so the curve after it is not a path; {hint}")
+
 
 def _limit_point(history: list[StepRecord]) -> str:
     """Why the last converged steps of a load-controlled run sit at a limit point of the load
@@ -629,6 +653,12 @@ class Stepper:
                 record = self._record(iterations, snes_its, time.perf_counter() - start)
                 self.history.append(record)
                 self.log(path.line(record))
+                if not result.warnings:
+                    jump = _jump_warning(record, self.history[-2] if len(self.history) > 1
+                                         else None, p.scene.solver)
+                    if jump:
+                        result.warnings.append(jump)
+                        self.log("  warning: " + jump)
                 on_step(record)
                 ended = path.ended(record)
                 if ended:

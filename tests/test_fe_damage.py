@@ -209,6 +209,7 @@ def test_parallel_nonlocal_gives_serial_history(tmp_path, regularisation):
         "notched_bar", "--set", f'model.regularisation="{regularisation}"',
         "--set", "geometry.mesh_size=0.01", "--set", "loading.value=2.2e-5",
         "--set", "loading.steps=11", "--set", "solver.damage_tolerance=1e-10",
+        "--set", 'solver.scheme="staggered"',
         "--set", "solver.residual_tolerance=1e-9"])
     assert len(s) == len(p) == 11
     np.testing.assert_allclose(p["force"], s["force"], rtol=1e-7)

@@ -21,7 +21,8 @@ def test_paraview_shows_the_damage_band(tmp_path):
         pytest.skip("ParaView or xvfb is not installed (make test installs them)")
     # The gradient notched bar pulled past its peak: a damage band across the notch.
     scene = load_scene("notched_bar", ["geometry.mesh_size=0.01", "loading.value=4e-5",
-                                       "loading.steps=20", "output.plots=false"])
+                                       "loading.steps=20", 'solver.scheme="staggered"',
+                                       "output.plots=false"])
     summary = run_scene(scene, tmp_path / "bar", quiet=True)
     png = tmp_path / "damage.png"
     done = subprocess.run(["xvfb-run", "-a", "pvpython", str(SCRIPT), str(tmp_path / "bar"),

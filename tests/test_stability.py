@@ -491,6 +491,7 @@ def test_a_creeping_run_stops_and_says_why(shared_tmp):
     code = cli.main(["run", "notched_bar", "--out", str(shared_tmp / "creep"), "--quiet",
                      "--set", "geometry.mesh_size=0.01", "--set", "loading.value=4e-5",
                      "--set", "loading.steps=10", "--set", 'solver.damage_acceleration="none"',
+                     "--set", 'solver.scheme="staggered"',
                      "--set", "output.fields=false", "--set", "output.plots=false"])
     assert code == cli.EXIT_NOT_CONVERGED
     summary = load_summary(shared_tmp / "creep")
@@ -498,6 +499,42 @@ def test_a_creeping_run_stops_and_says_why(shared_tmp):
     assert 'solver.scheme = "newton"' in summary["reason"]
     assert summary["steps"] < 100
     assert 0.5 < summary["load_factor"] < 0.8  # past the peak (0.5), far from the end
+
+
+def test_the_built_in_notched_bar_follows_its_path_to_the_end(shared_tmp):
+    """``contactdamage run notched_bar`` as a user runs it follows the bar past its peak and
+    its small snap-back (near 26 um) down to 5 % of the peak force, with the energy balance
+    within 1 % of the external work (measured: 0.63 %). Before, its travel ended at 100 um
+    and its staggered loop jumped the snap-back (a 66 % energy error), then crept and
+    stopped at 35 % of it. Golden peak of this run: 7353.21 N (2 ranks: the same to 1e-6);
+    1e-4 leaves room for the damage tolerance (1e-6) and partition rounding."""
+    folder = shared_tmp / "shipped_bar"
+    code = cli.main(["run", "notched_bar", "--out", str(folder), "--quiet",
+                     "--set", "output.fields=false", "--set", "output.plots=false"])
+    assert code == 0
+    summary = load_summary(folder)
+    assert summary["converged"] and summary["load_factor"] == 1.0
+    assert summary["warnings"] == [] and summary["energy_error"] < 1e-2
+    np.testing.assert_allclose(summary["peak_force"], 7353.21, rtol=1e-4)
+    history = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
+    assert np.any(np.diff(history["load_factor"]) < 0)  # the snap-back, followed
+    assert abs(history["force"][-1]) < 0.06 * summary["peak_force"]
+
+
+def test_a_load_step_that_jumps_a_snap_back_says_so(shared_tmp):
+    """The same bar under the staggered loop: its load steps cannot follow the snap-back and
+    one of them jumps to the far branch (the energy balance then misses 66 % of the work).
+    The run still ends, but warns on the console and in summary.json, naming the scheme
+    that follows the path."""
+    folder = shared_tmp / "jumped_bar"
+    code = cli.main(["run", "notched_bar", "--out", str(folder), "--quiet",
+                     "--set", 'solver.scheme="staggered"', "--set", "output.fields=false",
+                     "--set", "output.plots=false"])
+    assert code == 0
+    summary = load_summary(folder)
+    assert summary["energy_error"] > 0.5
+    [warning] = summary["warnings"]
+    assert "jumped across a snap-back" in warning and 'solver.scheme = "newton"' in warning
 
 
 def load_summary(folder):

@@ -33,7 +33,9 @@ COARSE = {
     "hertz": ["geometry.mesh_size=0.02", "geometry.fine_size=1e-3"],
     "hertz_block": ["geometry.mesh_size=0.02", "geometry.fine_size=1e-3",
                     "geometry.coarse_size=0.2"],
-    "notched_bar": ["geometry.mesh_size=0.01"],
+    # The staggered loop: the row counts the gradient model's own forms (the scene's
+    # scheme = "auto" takes Newton on (u, eps_bar), which adds its coupled Jacobian's).
+    "notched_bar": ["geometry.mesh_size=0.01", 'solver.scheme="staggered"'],
 }
 
 # Variants (label, built-in scene, overrides) that switch a piece of physics on or off.

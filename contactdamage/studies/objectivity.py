@@ -36,7 +36,7 @@ def mesh_size(level: int) -> float:
 def overrides(model: str, level: int, steps: int = STEPS) -> list[str]:
     """A model on the mesh of a level, loaded to the study's displacement in ``steps``."""
     return [f'model.regularisation="{model}"', f"geometry.mesh_size={mesh_size(level)}",
-            LOADING[0], f"loading.steps={steps}", LOADING[1]]
+            LOADING[0], f"loading.steps={steps}", LOADING[1], 'solver.scheme="staggered"']
 
 
 def profile_line() -> list[float]:

@@ -1,5 +1,9 @@
 """Command line: ``contactdamage run | check | mesh | scenes``.
 
+``run`` passes PETSc options given after its own (``-cd_snes_monitor``,
+``-cd_pc_type hypre``: a name with one dash, then its value if it has one) to PETSc's
+options database, as ``PETSC_OPTIONS`` would.
+
 Exit codes: 0 success, 2 bad input (one line ``error: <key>: <reason>`` on stderr; an
 unusable or busy ``--out`` folder is ``error: --out: <reason>``), 3 a run that did not
 converge (its results up to the last converged step are on disk), 4 an unexpected error on
@@ -11,6 +15,8 @@ ended by SIGINT / SIGTERM after its last completed step (the summary says so).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -27,6 +33,38 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message: str):  # one line, exit 2, like every other bad input
         sys.stderr.write(f"error: arguments: {message}\n")
         raise SystemExit(EXIT_BAD_INPUT)
+
+
+# A PETSc option's name: one dash, a letter, then letters, digits and underscores.
+_PETSC_NAME = re.compile(r"-[A-Za-z][A-Za-z0-9_]*")
+
+
+def _petsc_options(tokens: list[str]) -> str:
+    """The PETSc options among the arguments argparse did not know, as one string for
+    ``PETSc.Options().insertString``; anything else is a bad argument (exit 2)."""
+    if tokens and not _PETSC_NAME.fullmatch(tokens[0]):
+        _parser().error(f"unrecognized arguments: {' '.join(tokens)} (PETSc options are "
+                        "-name [value], after the scene and the options of run)")
+    return " ".join(tokens)
+
+
+@contextlib.contextmanager
+def _petsc_database(options: str):
+    """PETSc's options database with ``options`` in it for the run, and without the ones
+    they added after it (``main`` may be called again in the same process: the tests)."""
+    if not options:
+        yield
+        return
+    from petsc4py import PETSc
+
+    database = PETSc.Options()
+    before = set(database.getAll())
+    database.insertString(options)
+    try:
+        yield
+    finally:
+        for key in set(database.getAll()) - before:
+            database.delValue(key)
 
 
 def _version() -> str:
@@ -96,7 +134,10 @@ def _abort_other_ranks(err: Exception) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit code."""
-    args = _parser().parse_args(argv)
+    args, unknown = _parser().parse_known_args(argv)
+    if unknown and args.command != "run":
+        _parser().error(f"unrecognized arguments: {' '.join(unknown)}")
+    petsc_options = _petsc_options(unknown)
     warnings.showwarning = _warn_line
     if args.command == "scenes":
         for name, description in builtin_scenes().items():
@@ -140,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
 
         out = args.restart or args.out or Path("results") / scene.name
         try:
-            with StopSignals() as stop:
+            with StopSignals() as stop, _petsc_database(petsc_options):
                 summary = run_scene(scene, out, MPI.COMM_WORLD, quiet=args.quiet, stop=stop,
                                     restart=restart)
         except Interrupted as err:

@@ -422,3 +422,30 @@ def test_version_and_help_on_every_subcommand(capsys):
         text = capsys.readouterr().out
         assert "a .toml scene file or a built-in scene name" in text
         assert "override a scene entry" in text
+
+
+def test_petsc_options_on_the_command_line_reach_the_solver_for_that_run(tmp_path, capfd):
+    """``contactdamage run ... -cd_ksp_converged_reason``: PETSc prints the reason of every
+    displacement solve (its own stdout, rank 0's under MPI), and the option is gone once the
+    run is over."""
+    from mpi4py import MPI
+
+    from petsc4py import PETSc
+
+    code = cli.main(["run", "hertz", "--out", str(tmp_path / "h"), "--quiet",
+                     "--set", "geometry.mesh_size=0.02", "--set", "geometry.fine_size=1e-3",
+                     "--set", "output.fields=false", "--set", "output.plots=false",
+                     "-cd_ksp_converged_reason", "--set", "loading.steps=2"])
+    assert code == 0
+    printed = capfd.readouterr().out
+    assert MPI.COMM_WORLD.rank > 0 or "Linear cd_ solve converged due to" in printed
+    assert not PETSc.Options().hasName("cd_ksp_converged_reason")
+
+
+@pytest.mark.parametrize("extra", [["--bogus", "3"], ["stray"]])
+def test_an_argument_that_is_no_petsc_option_is_refused(capsys, extra):
+    with pytest.raises(SystemExit) as stopped:
+        cli.main(["run", "hertz", *extra])
+    assert stopped.value.code == cli.EXIT_BAD_INPUT
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unrecognized arguments: " + " ".join(extra) in err

@@ -97,6 +97,7 @@ bench: setup
 	$(PY) benchmarks/pareto_hertz.py
 	$(PY) benchmarks/pareto_notched_bar.py
 	$(PY) benchmarks/pareto_mindlin.py
+	$(PY) benchmarks/scaling.py  # about 45 minutes
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

@@ -1,0 +1,178 @@
+"""Benchmark: time and memory of the Hertz scene from 1e4 to 1e6 dofs, direct and AMG, on 1
+and 2 ranks.
+
+The built-in ``hertz`` scene (Nitsche, elastic cylinder on a rigid plane, 4 load steps) is
+refined at the contact (``geometry.fine_size``) and run as a user runs it (meshing
+included; fields and plots off), each case in a process of its own so that its peak memory
+is its own:
+
+* ``MUMPS``: the default, an LU factorisation per Newton iteration;
+* ``BoomerAMG``: ``solver.linear_solver = "gamg"`` with the PETSc options
+  ``-cd_pc_type hypre -cd_ksp_rtol 1e-8``: GMRES on hypre's BoomerAMG, to 1e-8 relative.
+  (GAMG itself, and ML, took more time at 1.3e4 and 9e4 dofs; GAMG with the rigid-body
+  near-nullspace more iterations than without: docs/solver.md.)
+
+Each row: dofs, Newton iterations, wall time, CPU seconds (all ranks, the interpreter's
+start-up included), peak resident memory (all ranks, each rank's 0.2 GB of libraries
+included) and per dof. The markdown fits ``time ~ dofs^p`` (and the time per Newton
+iteration) over the sizes of 5e4 dofs and more and gives the 2-rank speed-up. Writes
+``benchmarks/results/scaling.{csv,md,png}``; not a test.
+
+    python benchmarks/scaling.py [--quick] [--ranks 1 2] [--solvers MUMPS BoomerAMG]
+"""
+
+import argparse
+import csv
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+SIZES = (1.25e-4, 4.5e-5, 2.25e-5, 1.2e-5)  # element size at the contact (m)
+SOLVERS = {
+    "MUMPS": ([], {}),
+    "BoomerAMG": (['solver.linear_solver="gamg"'], {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
+}
+# Open MPI refuses root and more ranks than cores unless told (harmless otherwise).
+MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
+           "OMPI_MCA_rmaps_base_oversubscribe": "1",
+           "PRTE_MCA_rmaps_default_mapping_policy": ":oversubscribe", "OMP_NUM_THREADS": "1"}
+
+
+def one(size: float, solver: str) -> None:
+    """Run one case in this process (under mpirun: its ranks); rank 0 prints its row."""
+    from mpi4py import MPI
+
+    from petsc4py import PETSc
+
+    from contactdamage.run import run_scene
+    from contactdamage.scene import load_scene
+
+    comm = MPI.COMM_WORLD
+    overrides, options = SOLVERS[solver]
+    for key, value in options.items():
+        PETSc.Options()[key] = value
+    scene = load_scene("hertz", [f"geometry.fine_size={size}", *overrides,
+                                 "output.fields=false", "output.plots=false"])
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(comm.bcast(tmp, root=0))
+        comm.barrier()
+        start = time.perf_counter()
+        summary = run_scene(scene, out / "run", comm, quiet=True)
+        wall = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = comm.allreduce(usage.ru_utime + usage.ru_stime, op=MPI.SUM)
+    rss = comm.allreduce(usage.ru_maxrss * 1024.0, op=MPI.SUM)  # ru_maxrss: KiB on Linux
+    if comm.rank == 0:
+        print(json.dumps({"solver": solver, "ranks": comm.size, "fine_size": size,
+                          "dofs": summary["num_dofs"], "newton": summary["snes_iterations"],
+                          "wall_s": wall, "cpu_s": cpu, "rss_GB": rss / 1e9,
+                          "kB_per_dof": rss / 1e3 / summary["num_dofs"],
+                          "force_N": summary["peak_force"],
+                          "converged": summary["converged"]}), flush=True)
+
+
+def exponent(rows: list[dict], key: str) -> float:
+    """The least-squares slope of log(key) against log(dofs) over ``rows``."""
+    if len(rows) < 2:
+        return math.nan
+    x = np.log([r["dofs"] for r in rows])
+    return float(np.polyfit(x, np.log([r[key] for r in rows]), 1)[0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
+    parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
+    parser.add_argument("--table", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--replot", action="store_true",
+                        help="the table and chart again from the CSV of an earlier run")
+    parser.add_argument("--one", nargs=2, metavar=("SIZE", "SOLVER"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.one:
+        one(float(args.one[0]), args.one[1])
+        return
+    if args.replot:
+        with open(args.table / "scaling.csv", newline="") as f:
+            write([{k: json.loads(v.lower()) if k not in ("solver",) else v
+                    for k, v in row.items() if k != "speedup"} for row in csv.DictReader(f)],
+                  args.table)
+        return
+    sizes = SIZES[:2] if args.quick else SIZES
+    env = {**os.environ, **MPI_ENV}
+    rows = []
+    for size in sizes:
+        for solver in args.solvers:
+            for ranks in args.ranks:
+                command = [sys.executable, __file__, "--one", str(size), solver]
+                if ranks > 1:
+                    command = ["mpirun", "-n", str(ranks), *command]
+                done = subprocess.run(command, capture_output=True, text=True, env=env)
+                if done.returncode != 0:
+                    print(f"{solver}, {ranks} rank(s), fine_size {size}: failed\n"
+                          f"{done.stderr[-2000:]}", flush=True)
+                    continue
+                row = json.loads(done.stdout.strip().splitlines()[-1])
+                rows.append(row)
+                print(row, flush=True)
+    write(rows, args.table)
+
+
+def write(rows: list[dict], folder: Path) -> None:
+    """The table, the fitted exponents, the speed-ups and the chart."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from contactdamage.post.tables import markdown, write_csv
+
+    folder.mkdir(parents=True, exist_ok=True)
+    write_csv(rows, folder / "scaling.csv")
+    serial = {(r["solver"], r["fine_size"]): r for r in rows if r["ranks"] == 1}
+    for r in rows:
+        base = serial.get((r["solver"], r["fine_size"]))
+        r["speedup"] = base["wall_s"] / r["wall_s"] if base else math.nan
+    lines = ["# Hertz from 1e4 to 1e6 dofs: time and memory", "",
+             "`benchmarks/scaling.py`, one process per case (meshing, set-up and the 4 load "
+             "steps; fields and plots off). CPU: user + system seconds summed over the ranks; "
+             "memory: peak resident set summed over the ranks. Speed-up: the serial wall "
+             "time of the same case over this one's.", ""]
+    lines += markdown(rows, {
+        "solver": ("solver", ""), "ranks": ("ranks", "d"), "dofs": ("dofs", "d"),
+        "newton": ("Newton", "d"), "wall_s": ("wall (s)", ".1f"), "cpu_s": ("CPU (s)", ".1f"),
+        "speedup": ("speed-up", ".2f"), "rss_GB": ("memory (GB)", ".2f"),
+        "kB_per_dof": ("kB / dof", ".2f"), "force_N": ("contact force (N)", ".6e"),
+        "converged": ("converged", "")})
+    lines += ["", "Fitted exponent p of time ~ dofs^p over the sizes of 5e4 dofs and more:", ""]
+    fig, ax = plt.subplots(figsize=(6.5, 4.6), constrained_layout=True)
+    for key in dict.fromkeys((r["solver"], r["ranks"]) for r in rows):
+        mine = sorted((r for r in rows if (r["solver"], r["ranks"]) == key and r["converged"]),
+                      key=lambda r: r["dofs"])
+        large = [r for r in mine if r["dofs"] >= 5e4]
+        for r in mine:
+            r["per_newton_s"] = r["wall_s"] / r["newton"]
+        lines.append(f"- {key[0]}, {key[1]} rank(s): wall p = {exponent(large, 'wall_s'):.2f}, "
+                     f"CPU p = {exponent(large, 'cpu_s'):.2f}, wall per Newton iteration "
+                     f"p = {exponent(large, 'per_newton_s'):.2f}")
+        ax.loglog([r["dofs"] for r in mine], [r["wall_s"] for r in mine], marker="o",
+                  ls="-" if key[1] == 1 else "--", label=f"{key[0]}, {key[1]} rank(s)")
+    ax.set(xlabel="dofs", ylabel="wall time of the whole run (s)",
+           title="Hertz (Nitsche, elastic): time against size")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.savefig(folder / "scaling.png", dpi=110)
+    (folder / "scaling.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

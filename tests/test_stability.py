@@ -507,7 +507,13 @@ def test_the_built_in_notched_bar_follows_its_path_to_the_end(shared_tmp):
     within 1 % of the external work (measured: 0.63 %). Before, its travel ended at 100 um
     and its staggered loop jumped the snap-back (a 66 % energy error), then crept and
     stopped at 35 % of it. Golden peak of this run: 7353.21 N (2 ranks: the same to 1e-6);
-    1e-4 leaves room for the damage tolerance (1e-6) and partition rounding."""
+    1e-4 leaves room for the damage tolerance (1e-6) and partition rounding. It is the peak
+    on gmsh 4.8's mesh (Debian 12); gmsh 4.13 (Debian 13) meshes the band a little
+    differently (7354.88 N there), so another gmsh is held to the mesh's own error at
+    h = l_c/4, 0.8 % (benchmarks/results/pareto_notched_bar.md)."""
+    import gmsh
+    from test_meshes import MESHES_GMSH
+
     folder = shared_tmp / "shipped_bar"
     code = cli.main(["run", "notched_bar", "--out", str(folder), "--quiet",
                      "--set", "output.fields=false", "--set", "output.plots=false"])
@@ -515,7 +521,8 @@ def test_the_built_in_notched_bar_follows_its_path_to_the_end(shared_tmp):
     summary = load_summary(folder)
     assert summary["converged"] and summary["load_factor"] == 1.0
     assert summary["warnings"] == [] and summary["energy_error"] < 1e-2
-    np.testing.assert_allclose(summary["peak_force"], 7353.21, rtol=1e-4)
+    rtol = 1e-4 if gmsh.__version__ == MESHES_GMSH else 8e-3
+    np.testing.assert_allclose(summary["peak_force"], 7353.21, rtol=rtol)
     history = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
     assert np.any(np.diff(history["load_factor"]) < 0)  # the snap-back, followed
     assert abs(history["force"][-1]) < 0.06 * summary["peak_force"]

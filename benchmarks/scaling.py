@@ -102,9 +102,8 @@ def main() -> None:
         return
     if args.replot:
         with open(args.table / "scaling.csv", newline="") as f:
-            write([{k: json.loads(v.lower()) if k not in ("solver",) else v
-                    for k, v in row.items() if k != "speedup"} for row in csv.DictReader(f)],
-                  args.table)
+            write([{k: v if k == "solver" else json.loads(v.lower()) for k, v in row.items()}
+                   for row in csv.DictReader(f)], args.table)
         return
     sizes = SIZES[:2] if args.quick else SIZES
     env = {**os.environ, **MPI_ENV}
@@ -141,6 +140,7 @@ def write(rows: list[dict], folder: Path) -> None:
     for r in rows:
         base = serial.get((r["solver"], r["fine_size"]))
         r["speedup"] = base["wall_s"] / r["wall_s"] if base else math.nan
+        r["per_newton_s"] = r["wall_s"] / r["newton"]
     lines = ["# Hertz from 1e4 to 1e6 dofs: time and memory", "",
              "`benchmarks/scaling.py`, one process per case (meshing, set-up and the 4 load "
              "steps; fields and plots off). CPU: user + system seconds summed over the ranks; "
@@ -158,8 +158,6 @@ def write(rows: list[dict], folder: Path) -> None:
         mine = sorted((r for r in rows if (r["solver"], r["ranks"]) == key and r["converged"]),
                       key=lambda r: r["dofs"])
         large = [r for r in mine if r["dofs"] >= 5e4]
-        for r in mine:
-            r["per_newton_s"] = r["wall_s"] / r["newton"]
         lines.append(f"- {key[0]}, {key[1]} rank(s): wall p = {exponent(large, 'wall_s'):.2f}, "
                      f"CPU p = {exponent(large, 'cpu_s'):.2f}, wall per Newton iteration "
                      f"p = {exponent(large, 'per_newton_s'):.2f}")

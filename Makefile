@@ -21,7 +21,7 @@ export PRTE_MCA_rmaps_default_mapping_policy := :oversubscribe
 MPIRUN := mpirun -n 2
 PYTEST := $(PY) -m pytest -q -p no:cacheprovider --color=no
 
-.PHONY: setup apt apt-test demo demos test test-serial test-mpi test-trixie lint studies bench stability clean
+.PHONY: setup apt apt-test demo demos test test-serial test-mpi test-trixie lint studies bench stability peers peer-venv clean
 
 setup: $(VENV)/.installed
 
@@ -98,6 +98,20 @@ bench: setup
 	$(PY) benchmarks/pareto_notched_bar.py
 	$(PY) benchmarks/pareto_mindlin.py
 	$(PY) benchmarks/scaling.py  # about 45 minutes
+
+# Akantu 5.0.7 side by side on its Hertz meshes (benchmarks/results/peer_hertz.*, about
+# 8 minutes), then on the Hertz Pareto chart. The peer runs in a venv of its own
+# (PEER_VENV, or .peer-venv made here from PyPI), never as a dependency; its scripts are
+# the peers' (CD_PEERS, default ../shared/peers).
+PEER_VENV ?= .peer-venv
+peer-venv:
+	[ -x $(PEER_VENV)/bin/python ] && $(PEER_VENV)/bin/python -c "import akantu" 2>/dev/null \
+		|| { /usr/bin/python3 -m venv $(PEER_VENV) && \
+		     $(PEER_VENV)/bin/pip install -q akantu==5.0.7.post1 numpy; }
+
+peers: setup peer-venv
+	PEER_VENV=$(PEER_VENV) $(PY) benchmarks/peer_hertz.py
+	$(PY) benchmarks/pareto_hertz.py --peer-json benchmarks/results/peer_hertz.json
 
 # Where each method fails (docs/results/stability.*; about 20 minutes).
 stability: setup

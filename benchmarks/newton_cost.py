@@ -1,10 +1,12 @@
-"""Benchmark: what a Newton iteration costs, with a factorisation per Jacobian and with
-kept factorisations (``solver.refactor_iterations``, contactdamage.linear).
+"""Benchmark: what a Newton iteration costs, with a factorisation per Jacobian, with kept
+factorisations as GMRES preconditioners (``solver.refactor_iterations``) and with exact
+low-rank updates of a kept one (``solver.kept_rank``, contactdamage.linear).
 
-Each case runs twice per round, direct (``refactor_iterations = 0``) and kept, in
-alternating order, after one warm-up run that compiles the forms. Written:
-``benchmarks/results/newton_cost.{csv,md}``. Report the ratios of one round: absolute times
-on a shared machine are noise.
+Each case runs once per mode and round (direct, kept, update; the order reversed every
+other round), after one warm-up run that compiles the forms. The cost of a Newton
+iteration is set against one re-solve on a kept factorisation (the updates' own y = F⁻¹ b).
+Written: ``benchmarks/results/newton_cost.{csv,md}``. Report the ratios of one round:
+absolute times on a shared machine are noise.
 
     python benchmarks/newton_cost.py [--quick] [--rounds 1]
 """
@@ -45,12 +47,14 @@ CASES = {
         ['solver.scheme="staggered"', "loading.value=-0.8e-3", "loading.steps=8",
          "solver.energy_tolerance=0.0", "geometry.mesh_size=0.015"]),
 }
-# solver.refactor_iterations of the two modes (the scenes' default is 0: direct).
-MODES = {"direct": 0, "kept": 4}
+# solver.refactor_iterations and solver.kept_rank of the modes (the scenes' default: direct).
+MODES = {"direct": (0, 0), "kept": (4, 0), "update": (0, 500)}
 
 
-def run(name: str, overrides: list[str], refactor: int, out: Path) -> dict:
+def run(name: str, overrides: list[str], mode: tuple[int, int], out: Path) -> dict:
+    refactor, rank = mode
     scene = load_scene(name, overrides + [f"solver.refactor_iterations={refactor}",
+                                          f"solver.kept_rank={rank}",
                                           "output.fields=false", "output.plots=false"])
     contexts.clear()
     start = time.perf_counter()
@@ -65,7 +69,7 @@ with tempfile.TemporaryDirectory() as tmp:
     out = Path(comm.bcast(tmp, root=0))
     for case, (name, large, small) in CASES.items():
         overrides = small if args.quick else large
-        run(name, overrides, 0, out / "warm")
+        run(name, overrides, MODES["direct"], out / "warm")
         for rnd in range(args.rounds):
             order = list(MODES.items()) if rnd % 2 == 0 else list(MODES.items())[::-1]
             results = {mode: run(name, overrides, r, out / mode) for mode, r in order}
@@ -73,14 +77,17 @@ with tempfile.TemporaryDirectory() as tmp:
                 s, c = res["summary"], res["counts"]
                 fresh = c.fresh_seconds / max(c.factorisations, 1)
                 per_kept_it = c.kept_seconds / c.kept_iterations if c.kept_iterations else 0.0
+                resolve = c.resolve_seconds / c.updates if c.updates else 0.0
                 rows.append({
                     "case": case, "round": rnd, "mode": mode, "dofs": s["num_dofs"],
                     "converged": s["converged"], "steps": s["steps"],
                     "newton_iterations": s["snes_iterations"], "linear_solves": c.solves,
                     "factorisations": c.factorisations, "gmres_iterations": c.kept_iterations,
+                    "updates": c.updates, "update_columns": c.update_columns,
                     "linear_s": round(c.fresh_seconds + c.kept_seconds, 2),
                     "factor_and_solve_s": round(fresh, 4),
-                    "kept_iteration_s": round(per_kept_it, 4),
+                    "kept_iteration_s": round(per_kept_it, 4), "resolve_s": round(resolve, 4),
+                    "steps_s": round(s["wall_time_s"], 2),
                     "wall_s": round(res["wall"], 2), "D_max": s["D_max"],
                     "peak_force": s["peak_force"]})
 
@@ -90,37 +97,52 @@ if comm.rank == 0:
     stem = "newton_cost_quick" if args.quick else "newton_cost"
     write_csv(rows, folder / f"{stem}.csv")
     lines = [
-        "# What a Newton iteration costs: a factorisation per Jacobian against kept ones",
+        "# What a Newton iteration costs: a factorisation per Jacobian, kept ones, updates",
         "",
         f"`benchmarks/newton_cost.py{' --quick' if args.quick else ''}`, {comm.size} rank(s). "
-        "direct: `solver.refactor_iterations = 0` (a MUMPS factorisation per Jacobian); "
-        f"kept: `refactor_iterations = {MODES['kept']}`, GMRES on the last factorisation until a "
-        "solve "
-        f"needs more than {MODES['kept']} iterations. linear: seconds in the Newton solves' "
+        "direct: a MUMPS factorisation per Jacobian (`solver.refactor_iterations = 0`, "
+        "`kept_rank = 0`); "
+        f"kept: `refactor_iterations = {MODES['kept'][0]}`, GMRES on the last factorisation "
+        f"until a solve needs more than {MODES['kept'][0]} iterations; update: "
+        f"`kept_rank = {MODES['update'][1]}`, the kept factorisation updated exactly where the "
+        "Jacobian changed in few dofs (Woodbury). linear: seconds in the Newton solves' "
         "linear solves (the trust-region fallback's included); factor+solve: one "
         "solve with a new factorisation; GMRES it.: one iteration on a kept one (a "
-        "re-solve and a mat-vec).",
+        "re-solve and a mat-vec); re-solve: y = F⁻¹ b on a kept factorisation; steps: the "
+        "load steps' wall time.",
         "",
-        "| case | mode | dofs | Newton | solves | factorisations | GMRES its | linear (s) "
-        "| factor+solve (s) | GMRES it. (s) | wall (s) | D_max | peak force (N) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | mode | dofs | Newton | solves | factorisations | GMRES its | updates "
+        "(columns) | linear (s) | factor+solve (s) | GMRES it. (s) | re-solve (s) | steps (s) "
+        "| wall (s) | D_max | peak force (N) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['case']} | {r['mode']} | {r['dofs']} | {r['newton_iterations']} | "
             f"{r['linear_solves']} | {r['factorisations']} | {r['gmres_iterations']} | "
+            f"{r['updates']} ({r['update_columns']}) | "
             f"{r['linear_s']} | {r['factor_and_solve_s']} | {r['kept_iteration_s']} | "
+            f"{r['resolve_s']} | {r['steps_s']} | "
             f"{r['wall_s']} | {r['D_max']:.6f} | {r['peak_force']:.6e} |")
-    lines += ["", "Ratios (kept / direct, same round):", ""]
+    lines += ["", "Ratios (same round; a Newton iteration: the load steps' time over the "
+              "Newton iterations, against one re-solve of the update run):", ""]
     for case in CASES:
         for rnd in range(args.rounds):
             pair = {r["mode"]: r for r in rows if r["case"] == case and r["round"] == rnd}
-            d, k = pair["direct"], pair["kept"]
-            per_it = d["factor_and_solve_s"] / max(k["kept_iteration_s"], 1e-12)
+            d, k, u = pair["direct"], pair["kept"], pair["update"]
+            # one re-solve: the updates' own; where none was made, a GMRES iteration on a
+            # kept factorisation (a re-solve and a mat-vec)
+            resolve = u["resolve_s"] or k["kept_iteration_s"] or float("nan")
+            per_it = {m: r["steps_s"] / max(r["newton_iterations"], 1) / resolve
+                      for m, r in pair.items()}
             lines.append(
-                f"- {case}, round {rnd}: linear solves {k['linear_s'] / d['linear_s']:.2f}, "
-                f"wall {k['wall_s'] / d['wall_s']:.2f}; the linear solves were "
-                f"{d['linear_s'] / d['wall_s']:.0%} of the direct run's wall time; a "
-                f"factorisation costs {per_it:.0f} GMRES iterations on a kept one")
+                f"- {case}, round {rnd}: linear solves kept / direct "
+                f"{k['linear_s'] / d['linear_s']:.2f}, update / direct "
+                f"{u['linear_s'] / d['linear_s']:.2f}; steps kept / direct "
+                f"{k['steps_s'] / d['steps_s']:.2f}, update / direct "
+                f"{u['steps_s'] / d['steps_s']:.2f}; a Newton iteration costs "
+                f"{per_it['direct']:.1f} (direct), {per_it['kept']:.1f} (kept), "
+                f"{per_it['update']:.1f} (update) re-solves; a factorisation costs "
+                f"{d['factor_and_solve_s'] / resolve:.1f} re-solves")
     (folder / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -42,8 +42,11 @@ _PETSC_NAME = re.compile(r"-[A-Za-z][A-Za-z0-9_]*")
 def _petsc_options(tokens: list[str]) -> str:
     """The PETSc options among the arguments argparse did not know, as one string for
     ``PETSc.Options().insertString``; anything else is a bad argument (exit 2)."""
-    if tokens and not _PETSC_NAME.fullmatch(tokens[0]):
-        _parser().error(f"unrecognized arguments: {' '.join(tokens)} (PETSc options are "
+    # each token is an option's name or the one value after a name: "-a 1 stray" is refused
+    stray = [token for i, token in enumerate(tokens) if not _PETSC_NAME.fullmatch(token)
+             and (i == 0 or not _PETSC_NAME.fullmatch(tokens[i - 1]))]
+    if stray:
+        _parser().error(f"unrecognized arguments: {' '.join(stray)} (PETSc options are "
                         "-name [value], after the scene and the options of run)")
     return " ".join(tokens)
 

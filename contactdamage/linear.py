@@ -11,12 +11,23 @@ iterations, or failed, and it solves with a fresh factorisation exactly as a dir
 would (one application, no Krylov test). With ``refactor_iterations = 0`` (the default:
 the staggered loop can stall on kept factorisations, docs/solver.md) every solve is that
 direct one, and the context only counts.
+
+With ``solver.kept_rank = r > 0`` a solve first tries an exact update of the kept
+factorisation: where the new Jacobian J differs from the factorised F only in the rows and
+columns of a few dofs S (contact nodes entering or leaving the active set, a frictional
+node switching, points damaging further under a frozen-damage Newton), J = F + E M Eᵀ with
+E the columns of the identity at S and M = (J − F)[S, S], and Woodbury's identity solves
+J x = b with one re-solve and |S| columns F⁻¹ E, each computed once per factorisation
+(:class:`LowRankUpdate`). It checks its own residual, and factorises afresh when |S| passes
+r or the update's residual is not at round-off.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+
+import numpy as np
 
 from petsc4py import PETSc
 
@@ -28,6 +39,27 @@ REFACTOR_ATOL = 1e-2
 # After GMRES failed on kept factorisations this many times in a row, factorise at this
 # many solves before trying again.
 MAX_BACKOFF = 8
+# An update's columns F⁻¹ e_j take |S| vectors: at most this many numbers in all (0.4 GB),
+# whatever solver.kept_rank allows. Its dense solve costs |S|³, a 2D factorisation about
+# n^1.5: |S| is held below UPDATE_SPAN √n so that the first stays small beside the second.
+UPDATE_ENTRIES = 5e7
+UPDATE_SPAN = 2.0
+# Below this many dofs a factorisation costs about a millisecond, less than an update's
+# bookkeeping (measured: 1 ms against 3 ms on the frictional-base block, 700 dofs).
+UPDATE_MIN_DOFS = 10_000
+# A column F⁻¹ e_j costs about a sixth of a re-solve in MUMPS's multiple right-hand-side
+# solve, a factorisation about ten re-solves (Hertz, 9.2e4 dofs): a solve that needs more new
+# columns than this factorises instead.
+UPDATE_NEW_COLUMNS = 32
+# solver.kept_rank = -1 (the default) where every body is elastic.
+AUTO_RANK = 500
+# An entry of J − F counts as a change above this fraction of F's largest row sum (the
+# unchanged ones are equal to the bit: the same inputs assembled the same way).
+CHANGE_TOLERANCE = 1e-14
+# An update whose residual |J x − b| passes this fraction of |b| (or the Newton test's
+# share, set_atol) is replaced by a fresh factorisation: Woodbury loses digits where the
+# capacity matrix I + M F⁻¹ is ill-conditioned (a stiff penalty node leaving contact).
+UPDATE_RTOL = 1e-10
 
 
 def direct_options(kind: str) -> dict:
@@ -46,14 +78,19 @@ def direct_options(kind: str) -> dict:
 @dataclass
 class SolveCounts:
     """What the linear solves of one solver cost: solves, factorisations, Krylov
-    iterations on kept factorisations, and the seconds spent in solves with a new
-    factorisation and in those on a kept one."""
+    iterations on kept factorisations, the seconds spent in solves with a new
+    factorisation and in those on a kept one, and the solves by an exact low-rank update of
+    a kept factorisation with the columns F⁻¹ e_j they computed and the seconds of their
+    re-solves y = F⁻¹ b alone."""
 
     solves: int = 0
     factorisations: int = 0
     kept_iterations: int = 0
     fresh_seconds: float = 0.0
     kept_seconds: float = 0.0
+    updates: int = 0
+    update_columns: int = 0
+    resolve_seconds: float = 0.0
 
     def add(self, other: SolveCounts) -> None:
         for name, value in vars(other).items():
@@ -67,6 +104,165 @@ def total(*contexts: KeptFactorisation | None) -> SolveCounts:
         if context is not None:
             counts.add(context.counts)
     return counts
+
+
+class LowRankUpdate:
+    """Solves with the factorisation of F a matrix J that differs from F in the rows and
+    columns of a few dofs S only: J = F + E M Eᵀ, x = y − Z (I + M W)⁻¹ M y_S with
+    y = F⁻¹ b, Z = F⁻¹ E and W = Eᵀ Z (Woodbury's identity). The columns Z are kept for the
+    next Jacobians of the same factorisation, so a dof costs one solve per factorisation.
+
+    Args:
+        direct: The preonly KSP that holds the factorisation of F.
+        max_rank: The largest |S| to update; a wider change asks for a factorisation.
+    """
+
+    def __init__(self, direct: PETSc.KSP, max_rank: int):
+        self.direct = direct
+        self.comm = direct.getComm().tompi4py()
+        self.max_rank = max_rank
+        self.rank_limit = 0  # set by each factorisation: max_rank, or less on large systems
+        self.atol = 0.0
+        self.residual = 0.0  # |J x − b| / |b| of the last update
+        self.refusal = ""  # why the last refused update was: "wide", "columns", "inaccurate"
+        self.resolve_seconds = 0.0  # its re-solve F⁻¹ b
+        self.factor = None  # F's CSR on this rank: row offsets, global columns, values
+        self.scale = 0.0
+        self.first_row = 0
+        self.dofs = np.empty(0, dtype=np.int64)  # the global dofs of Z's columns, in order
+        self.Z = np.empty((0, 0))  # F⁻¹ e_j on this rank's rows; spare columns beyond dofs
+
+    def factorised(self, F: PETSc.Mat) -> None:
+        """Start again from F, whose factorisation was just made."""
+        n = max(F.getSize()[0], 1)
+        self.rank_limit = 0 if n < UPDATE_MIN_DOFS else min(
+            self.max_rank, int(UPDATE_ENTRIES // n), int(UPDATE_SPAN * n**0.5))
+        self.dofs = np.empty(0, dtype=np.int64)
+        if self.rank_limit == 0:
+            self.factor, self.Z = None, np.empty((0, 0))
+            return
+        self.factor = F.getValuesCSR()  # a copy: F's values are assembled over
+        self.scale = F.norm(PETSc.NormType.NORM_INFINITY)  # at least its largest entry
+        self.first_row = F.getOwnershipRange()[0]
+        self.Z = np.empty((len(self.factor[0]) - 1, 16))
+
+    def _change(self, J: PETSc.Mat) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """J − F on this rank's rows, as global rows, columns and values (None: J has
+        another sparsity pattern, or changed in more rows than the rank limit)."""
+        from mpi4py import MPI
+
+        offsets, columns, values = J.getValuesCSR()
+        f_offsets, f_columns, f_values = self.factor
+        same = np.array_equal(offsets, f_offsets) and np.array_equal(columns, f_columns)
+        if not self.comm.allreduce(same, op=MPI.LAND):
+            return None
+        diff = values - f_values
+        changed = np.flatnonzero(np.abs(diff) > CHANGE_TOLERANCE * self.scale)
+        rows = self.first_row + np.searchsorted(offsets, changed, side="right") - 1
+        # the rows come sorted: count them before any sort (a damage sweep changes most)
+        count = int(np.count_nonzero(np.diff(rows))) + 1 if len(rows) else 0
+        if self.comm.allreduce(count, op=MPI.SUM) > self.rank_limit:
+            return None
+        return rows, columns[changed], diff[changed]
+
+    def _add_columns(self, dofs: np.ndarray, template: PETSc.Vec) -> None:
+        """Z's columns for the global ``dofs`` (sorted, the same on every rank): solves
+        F z = e_j, all in one multiple right-hand-side solve where the factorisation has
+        one (MUMPS)."""
+        local, size = template.getLocalSize(), template.getSize()
+        start = self.first_row
+        owned = np.flatnonzero((dofs >= start) & (dofs < start + local))
+        block = np.zeros((local, len(dofs)))
+        try:
+            B = PETSc.Mat().createDense(((local, size), (None, len(dofs))), comm=self.comm)
+            B.setUp()
+            B.getDenseArray()[dofs[owned] - start, owned] = 1.0
+            B.assemble()
+            X = B.duplicate()
+            self.direct.getPC().getFactorMatrix().matSolve(B, X)
+            block[:] = X.getDenseArray()
+            B.destroy()
+            X.destroy()
+        except PETSc.Error:  # a factorisation without multiple right-hand sides
+            e, z = template.duplicate(), template.duplicate()
+            for k, dof in enumerate(dofs):
+                e.zeroEntries()
+                if start <= dof < start + local:
+                    e.array[dof - start] = 1.0
+                self.direct.solve(e, z)
+                block[:, k] = z.array
+            e.destroy()
+            z.destroy()
+        held = len(self.dofs)
+        if held + len(dofs) > self.Z.shape[1]:  # appended, not sorted in: Z is n x |S|
+            grown = np.empty((len(self.Z), max(2 * self.Z.shape[1], held + len(dofs))))
+            grown[:, :held] = self.Z[:, :held]
+            self.Z = grown
+        self.Z[:, held:held + len(dofs)] = block
+        self.dofs = np.concatenate([self.dofs, dofs])
+
+    def solve(self, J: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> int | None:
+        """x = J⁻¹ b by the update (collective). Returns the number of new columns it
+        computed, or None where it does not serve (then factorise J; ``refusal`` says why):
+        another pattern or a change wider than the rank limit ("wide"), more new columns
+        than a factorisation costs ("columns"), or a residual above round-off
+        ("inaccurate")."""
+        from mpi4py import MPI
+
+        self.refusal = "wide"
+        if self.rank_limit == 0:
+            return None
+        change = self._change(J)
+        if change is None:
+            return None
+        rows, columns, diff = change
+        S = np.unique(np.concatenate(self.comm.allgather(np.concatenate([rows, columns]))))
+        if len(S) > self.rank_limit:
+            return None
+        new = np.setdiff1d(S, self.dofs)
+        self.refusal = "columns"  # a new factorisation, of J, is then cheaper
+        if len(new) > UPDATE_NEW_COLUMNS:
+            return None
+        if len(new):
+            self._add_columns(new, b)
+        held = len(self.dofs)
+        order = np.argsort(self.dofs)
+        columns_of_S = order[np.searchsorted(self.dofs, S, sorter=order)]
+        Z = self.Z[:, :held]  # a view: the columns of S are picked by t's zeros below
+        local = len(Z)
+        mine = np.flatnonzero((S >= self.first_row) & (S < self.first_row + local))
+        at = S[mine] - self.first_row  # this rank's rows among S
+        W = np.zeros((len(S), len(S)))
+        W[mine] = Z[np.ix_(at, columns_of_S)]
+        W = self.comm.allreduce(W, op=MPI.SUM)
+        M = np.zeros((len(S), len(S)))
+        M[np.searchsorted(S, rows), np.searchsorted(S, columns)] = diff
+        M = self.comm.allreduce(M, op=MPI.SUM)
+        y = b.duplicate()
+        start = time.perf_counter()
+        self.direct.solve(b, y)
+        self.resolve_seconds = time.perf_counter() - start
+        y_S = np.zeros(len(S))
+        y_S[mine] = y.array[at]
+        y_S = self.comm.allreduce(y_S, op=MPI.SUM)
+        try:
+            t = np.linalg.solve(np.eye(len(S)) + M @ W, M @ y_S) if len(S) else y_S
+        except np.linalg.LinAlgError:
+            y.destroy()
+            self.refusal = "inaccurate"
+            return None
+        weights = np.zeros(held)
+        weights[columns_of_S] = t
+        x.array[:] = y.array - Z @ weights
+        J.mult(x, y)
+        y.axpy(-1.0, b)
+        residual, size = y.norm(), b.norm()
+        y.destroy()
+        self.residual = residual / size if size > 0 else 0.0
+        if residual > max(UPDATE_RTOL * size, self.atol):
+            self.refusal = "inaccurate"
+            return None
+        return len(new)
 
 
 class KeptFactorisation:
@@ -84,9 +280,12 @@ class KeptFactorisation:
         kind: ``solver.linear_solver`` (``"mumps"`` or ``"lu"``).
         refactor_iterations: A solve that needed more GMRES iterations than this is
             followed by a new factorisation.
+        kept_rank: The widest change of the Jacobian (in dofs) that a solve updates the
+            kept factorisation for (:class:`LowRankUpdate`); 0: none.
     """
 
-    def __init__(self, comm, prefix: str, kind: str, refactor_iterations: int):
+    def __init__(self, comm, prefix: str, kind: str, refactor_iterations: int,
+                 kept_rank: int = 0):
         options = direct_options(kind)
         self.refactor_iterations = refactor_iterations
         self.direct = PETSc.KSP().create(comm)
@@ -113,6 +312,9 @@ class KeptFactorisation:
         self.backoff = 0  # the fresh factorisations that followed the last failure
         self.fresh_left = 0  # those still to come
         self.counts = SolveCounts()
+        self.update = LowRankUpdate(self.direct, kept_rank) if kept_rank > 0 else None
+        self.update_backoff = 0  # the solves factorised without trying after a refusal
+        self.update_skip = 0  # those still to come
 
     def set_atol(self, atol: float) -> None:
         """The absolute residual at which a kept-factorisation solve may stop (N): a
@@ -120,12 +322,16 @@ class KeptFactorisation:
         rtol, _, dtol, max_it = self.kept.getTolerances()
         self.kept.setTolerances(rtol=rtol, atol=REFACTOR_ATOL * atol, divtol=dtol,
                                 max_it=max_it)
+        if self.update is not None:
+            self.update.atol = REFACTOR_ATOL * atol
 
     def _fresh(self, A: PETSc.Mat, P: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> None:
         start = time.perf_counter()
         self.pc.setReusePreconditioner(False)
         self.direct.setOperators(A, P)
         self.direct.solve(b, x)
+        if self.update is not None:
+            self.update.factorised(P)
         self.counts.factorisations += 1
         self.counts.fresh_seconds += time.perf_counter() - start
         self.due = False
@@ -133,6 +339,32 @@ class KeptFactorisation:
     def solve(self, ksp: PETSc.KSP, b: PETSc.Vec, x: PETSc.Vec) -> None:
         A, P = ksp.getOperators()
         self.counts.solves += 1
+        if self.update is not None and self.update.rank_limit > 0 and not self.due \
+                and self.fresh_left == 0 and A.handle == P.handle:
+            if self.update_skip > 0:  # the last updates were refused: GMRES, or factorise
+                self.update_skip -= 1
+                self.due = self.refactor_iterations == 0
+            else:
+                start = time.perf_counter()
+                self.pc.setReusePreconditioner(True)
+                columns = self.update.solve(A, b, x)
+                if columns is not None:
+                    self.counts.updates += 1
+                    self.counts.update_columns += columns
+                    self.counts.resolve_seconds += self.update.resolve_seconds
+                    self.counts.kept_seconds += time.perf_counter() - start
+                    self.update_backoff = 0
+                    ksp.setConvergedReason(self.direct.getConvergedReason())
+                    ksp.setIterationNumber(1)
+                    return
+                self.due = self.refactor_iterations == 0  # else GMRES on F, below
+                if self.update.refusal != "columns":
+                    # The change is too wide (damage everywhere, between the staggered
+                    # loop's solves or in a monolithic Newton), or the update inaccurate:
+                    # factorise, and at the next 1, 2, 4 ... 8 solves before trying again.
+                    # (Too many new columns: the factorisation of J serves the next.)
+                    self.update_backoff = min(2 * self.update_backoff or 1, MAX_BACKOFF)
+                    self.update_skip = self.update_backoff
         if self.due or self.fresh_left > 0 or self.refactor_iterations == 0:
             self.fresh_left = max(self.fresh_left - 1, 0)
             self._fresh(A, P, b, x)
@@ -166,21 +398,37 @@ class KeptFactorisation:
         self.direct.destroy()
 
 
-def configure(ksp: PETSc.KSP, prefix: str, kind: str, refactor_iterations: int
-              ) -> KeptFactorisation | None:
-    """Make ``ksp`` keep its factorisation between solves (with ``refactor_iterations``
-    0: count its solves, each with a factorisation of its own), unless the linear solver
-    is iterative or the user set ``-<prefix>ksp_type``.
+def kept_rank(scene) -> int:
+    """``solver.kept_rank`` of ``scene``, with -1 (the default) resolved: :data:`AUTO_RANK`
+    where every body is elastic, 0 where one can damage (its Jacobian changes between
+    solves wherever damage grows, and at 1e4-1e5 dofs the updates cost as much as they
+    save there: docs/solver.md)."""
+    from contactdamage.scene import ElasticParameters
+
+    rank = scene.solver.kept_rank
+    if rank >= 0:
+        return rank
+    elastic = all(isinstance(p, ElasticParameters) for p in scene.materials.values())
+    return AUTO_RANK if elastic else 0
+
+
+def configure(ksp: PETSc.KSP, prefix: str, scene) -> KeptFactorisation | None:
+    """Make ``ksp`` keep its factorisation between solves as the ``scene``'s solver settings
+    say (``refactor_iterations`` and :func:`kept_rank` 0: count its solves, each with a
+    factorisation of its own), unless the linear solver is iterative or the user set
+    ``-<prefix>ksp_type``.
 
     Returns:
         The context (its ``counts`` and ``set_atol``), or None where the KSP is left as it
         is.
     """
-    if kind == "gamg":
+    solver = scene.solver
+    if solver.linear_solver == "gamg":
         return None
     if PETSc.Options().hasName(prefix + "ksp_type"):
         return None
-    context = KeptFactorisation(ksp.getComm(), prefix, kind, refactor_iterations)
+    context = KeptFactorisation(ksp.getComm(), prefix, solver.linear_solver,
+                                solver.refactor_iterations, kept_rank(scene))
     ksp.setType(PETSc.KSP.Type.PYTHON)
     ksp.setPythonContext(context)
     ksp.getPC().setType(PETSc.PC.Type.NONE)  # the context's own PC factorises

@@ -345,6 +345,7 @@ class ResultsWriter:
             # (contactdamage.linear, solver.refactor_iterations).
             "linear_solves": result.linear.solves,
             "factorisations": result.linear.factorisations,
+            "kept_updates": result.linear.updates,
             "regularisation": p.scene.model.regularisation,
             "num_dofs": p.num_dofs(),
             "num_cells": p.mesh.topology.index_map(p.mesh.topology.dim).size_global,

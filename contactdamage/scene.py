@@ -160,6 +160,7 @@ class Solver:
     snes_max_it: int = 25
     linear_solver: str = "mumps"
     refactor_iterations: int = 0
+    kept_rank: int = -1  # -1: linear.AUTO_RANK where every body is elastic, else 0
     scheme: str = "staggered"
     damage_acceleration: str = "anderson"
     max_step_cuts: int = 6
@@ -278,6 +279,7 @@ INT_LIMITS = {
     "solver.growth_iterations": 10_000,
     "solver.max_step_cuts": 50,
     "solver.refactor_iterations": 1000,  # GMRES on a kept factorisation goes to twice this
+    "solver.kept_rank": 100_000,
     "solver.max_steps": 1_000_000,
     "output.every": 1_000_000,
     "output.profile_points": 100_000,
@@ -639,6 +641,9 @@ def _check_solver(s: Solver) -> None:
     for name in ("max_step_cuts", "refactor_iterations"):
         if getattr(s, name) < 0:
             raise SceneError(f"solver.{name}", f"must be >= 0, got {getattr(s, name)}")
+    if s.kept_rank < -1:
+        raise SceneError("solver.kept_rank", f"must be >= 0 (or -1: automatic), got "
+                                             f"{s.kept_rank}")
     _one_of("solver.path", s.path, ("auto", "load"))
     if s.max_steps < 1:
         raise SceneError("solver.max_steps", f"must be >= 1, got {s.max_steps}")

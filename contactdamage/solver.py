@@ -373,8 +373,7 @@ class DisplacementSolver:
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
             defaults["snes_divergence_tolerance"] = -1
         _set_from_options(self.snes, prefix, defaults)
-        self.kept = linear.configure(self.snes.getKSP(), prefix, s.linear_solver,
-                                     s.refactor_iterations)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, problem.scene)
         self.test = self.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         modes, size = SlidingModeSearch.displacement_modes(problem)
@@ -399,7 +398,7 @@ class DisplacementSolver:
             self.fallback.setConvergenceTest(self.fallback_test)
             # Its short steps change the Jacobian least of all.
             self.fallback_kept = linear.configure(self.fallback.getKSP(), prefix + "fallback_",
-                                                  s.linear_solver, s.refactor_iterations)
+                                                  problem.scene)
 
     @staticmethod
     def convergence_test(prefix: str, defaults: dict) -> NewtonTest:
@@ -551,8 +550,7 @@ class MonolithicSolver:
                     "snes_divergence_tolerance": -1,
                     **linear.direct_options(s.linear_solver)}
         _set_from_options(self.snes, prefix, defaults)
-        self.kept = linear.configure(self.snes.getKSP(), prefix, s.linear_solver,
-                                     s.refactor_iterations)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, problem.scene)
         self.test = d.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         self.sliding = None
@@ -720,7 +718,7 @@ class DissipationControl:
         self.ksp = PETSc.KSP().create(problem.comm)
         self.ksp.setOptionsPrefix(prefix)
         _set_from_options(self.ksp, prefix, linear.direct_options(s.linear_solver))
-        self.kept = linear.configure(self.ksp, prefix, s.linear_solver, s.refactor_iterations)
+        self.kept = linear.configure(self.ksp, prefix, problem.scene)
         self.test = NewtonTest(-1.0)
         self.residuals: list[tuple[float, float]] = []
         # An iterate that dissipates next to nothing may not change the load factor by more
@@ -1061,7 +1059,8 @@ class DamageFixedPoint:
             how = (f"stopped contracting: the damage change was {self.change:.2e} after "
                    f"{self.evaluations} sweeps and never fell below {best:.2e} in the last "
                    f"{STALL_WINDOW} (tolerance {tol:.0e}); the staggered scheme cannot settle "
-                   "this step (solver.scheme = \"newton\" solves u and damage together)")
+                   "this step (solver.scheme = \"newton\" solves u and damage together; "
+                   "a [control] section follows a snap-back with the staggered scheme)")
         elif reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT:
             how = (f"did not reach the damage tolerance {tol:.0e} in {self.evaluations} sweeps "
                    f"(last change {self.change:.2e}, best {best:.2e})")

@@ -290,7 +290,8 @@ class LoadPath:
         if creeping:
             reason += (_snap_back_hint(history) if self.problem.newton else
                        "; the staggered loop cannot settle this stretch of the path "
-                       "(solver.scheme = \"newton\" solves u and damage together)")
+                       "(solver.scheme = \"newton\" solves u and damage together; a "
+                       "[control] section follows a snap-back with the staggered scheme)")
         return reason
 
     def begin(self) -> float:

@@ -8,6 +8,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from contactdamage import linear
+from contactdamage.scene import Solver, load_scene
 
 
 def _laplacian(comm, n: int, shift: dict[int, float]) -> PETSc.Mat:
@@ -37,9 +38,17 @@ def _direct(A: PETSc.Mat, b: PETSc.Vec) -> PETSc.Vec:
     return x
 
 
-def _outer(comm, refactor_iterations: int):
+class _Scene:
+    """What linear.configure reads of a scene: its solver settings and materials."""
+
+    def __init__(self, solver: Solver, materials: dict | None = None):
+        self.solver, self.materials = solver, materials or {}
+
+
+def _outer(comm, refactor_iterations: int, kept_rank: int = 0):
     ksp = PETSc.KSP().create(comm)
-    context = linear.configure(ksp, "test_kept_", "mumps", refactor_iterations)
+    context = linear.configure(ksp, "test_kept_", _Scene(Solver(
+        refactor_iterations=refactor_iterations, kept_rank=kept_rank)))
     return ksp, context
 
 
@@ -108,6 +117,110 @@ def test_kept_factorisation_gives_way_to_a_new_one():
         obj.destroy()
 
 
+def _changed_in_place(A: PETSc.Mat, B: PETSc.Mat) -> None:
+    """A's values become B's (the same pattern): SNES's Jacobian assembled anew."""
+    B.copy(A, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+
+
+def _error(x: PETSc.Vec, exact: PETSc.Vec) -> float:
+    error = x.copy()
+    error.axpy(-1.0, exact)
+    value = error.norm() / exact.norm()
+    error.destroy()
+    return value
+
+
+def test_low_rank_update_solves_as_a_direct_solve(monkeypatch):
+    """A change in the rows and columns of three dofs (two diagonal shifts and a
+    nonsymmetric off-diagonal pair): the kept factorisation is updated, not renewed, and
+    the solution is the direct solve's. The update accepts a residual of UPDATE_RTOL |b|,
+    so the relative error is below cond(A) UPDATE_RTOL; this Laplacian's cond is 4/(pi/n)^2
+    at most (1.6e4 at n = 200). The second change reuses the columns of the first."""
+    monkeypatch.setattr(linear, "UPDATE_MIN_DOFS", 0)
+    comm = MPI.COMM_WORLD
+    n = 200
+    A = _laplacian(comm, n, {})
+    b = A.createVecLeft()
+    b.setArray(np.sin(np.arange(*b.getOwnershipRange()) * 0.1) + 1.0)
+    ksp, context = _outer(comm, 0, kept_rank=10)
+    ksp.setOperators(A)
+    x = b.duplicate()
+    ksp.solve(b, x)
+    changed = _laplacian(comm, n, {50: 3.0, 120: -0.5})
+    start, end = changed.getOwnershipRange()
+    if start <= 50 < end:
+        changed.setValue(50, 51, -2.5)  # in the pattern: -1 beside the diagonal
+    changed.assemble()
+    bound = linear.UPDATE_RTOL * 4 / (np.pi / n) ** 2
+    for repeat in range(2):
+        _changed_in_place(A, changed)
+        ksp.setOperators(A)
+        ksp.solve(b, x)
+        exact = _direct(changed, b)
+        assert _error(x, exact) <= bound
+        exact.destroy()
+        assert context.counts.factorisations == 1
+        assert context.counts.updates == repeat + 1
+        assert context.counts.update_columns == 3  # dofs 50, 51, 120, solved for once
+    for obj in (ksp, A, changed, b, x):
+        obj.destroy()
+
+
+def test_low_rank_update_gives_way_to_a_factorisation(monkeypatch):
+    """A change in more dofs than kept_rank: the solve factorises and is exact, and the next
+    solve factorises without trying an update (the back-off), although A is unchanged."""
+    monkeypatch.setattr(linear, "UPDATE_MIN_DOFS", 0)
+    comm = MPI.COMM_WORLD
+    n = 200
+    A = _laplacian(comm, n, {})
+    b = A.createVecLeft()
+    b.set(1.0)
+    ksp, context = _outer(comm, 0, kept_rank=10)
+    ksp.setOperators(A)
+    x = b.duplicate()
+    ksp.solve(b, x)
+    wide = _laplacian(comm, n, {i: 0.5 for i in range(0, n, 10)})  # 20 dofs
+    _changed_in_place(A, wide)
+    ksp.setOperators(A)
+    ksp.solve(b, x)
+    exact = _direct(wide, b)
+    assert _error(x, exact) <= 1e-12
+    assert (context.counts.factorisations, context.counts.updates) == (2, 0)
+    ksp.solve(b, x)
+    assert (context.counts.factorisations, context.counts.updates) == (3, 0)
+    ksp.solve(b, x)  # the back-off spent: an update of an unchanged A, no column
+    assert (context.counts.factorisations, context.counts.updates) == (3, 1)
+    assert context.counts.update_columns == 0
+    assert _error(x, exact) <= 1e-12
+    for obj in (ksp, A, wide, b, x, exact):
+        obj.destroy()
+
+
+def test_small_systems_are_factorised(monkeypatch):
+    """Below UPDATE_MIN_DOFS a factorisation is cheaper than an update's bookkeeping."""
+    comm = MPI.COMM_WORLD
+    A = _laplacian(comm, 200, {})
+    b = A.createVecLeft()
+    b.set(1.0)
+    ksp, context = _outer(comm, 0, kept_rank=10)
+    ksp.setOperators(A)
+    x = b.duplicate()
+    for _ in range(3):
+        ksp.solve(b, x)
+    assert (context.counts.factorisations, context.counts.updates) == (3, 0)
+    for obj in (ksp, A, b, x):
+        obj.destroy()
+
+
+def test_updates_are_on_by_default_for_elastic_bodies_only():
+    """kept_rank = -1, the default: AUTO_RANK where every body is elastic (Hertz), 0 where one
+    can damage (the notched bar); a value the scene gives is kept."""
+    assert linear.kept_rank(load_scene("hertz")) == linear.AUTO_RANK
+    assert linear.kept_rank(load_scene("notched_bar")) == 0
+    assert linear.kept_rank(load_scene("notched_bar", ["solver.kept_rank=200"])) == 200
+    assert linear.kept_rank(load_scene("hertz", ["solver.kept_rank=0"])) == 0
+
+
 def test_user_factorisation_options_reach_mumps():
     """-<prefix>mat_mumps_* reaches the factorisation, as it reached the direct solve before
     the context (here ICNTL(14), the workspace margin)."""
@@ -120,7 +233,7 @@ def test_user_factorisation_options_reach_mumps():
         b.set(1.0)
         x = b.duplicate()
         ksp = PETSc.KSP().create(comm)
-        context = linear.configure(ksp, "test_mumps_", "mumps", 4)
+        context = linear.configure(ksp, "test_mumps_", _Scene(Solver(refactor_iterations=4)))
         ksp.setOperators(A)
         ksp.solve(b, x)
         assert context.pc.getFactorMatrix().getMumpsIcntl(14) == 77
@@ -135,8 +248,9 @@ def test_user_ksp_type_is_left_alone():
     opts["test_user_ksp_type"] = "gmres"
     try:
         ksp = PETSc.KSP().create(MPI.COMM_WORLD)
-        assert linear.configure(ksp, "test_user_", "mumps", 4) is None
-        assert linear.configure(ksp, "test_other_", "gamg", 4) is None
+        assert linear.configure(ksp, "test_user_", _Scene(Solver(refactor_iterations=4))) is None
+        assert linear.configure(ksp, "test_other_", _Scene(Solver(
+            linear_solver="gamg", refactor_iterations=4))) is None
         ksp.destroy()
     finally:
         opts.delValue("test_user_ksp_type")
@@ -169,3 +283,34 @@ def test_run_with_kept_factorisations_equals_direct(tmp_path_factory):
     # Equilibrium is met to residual_tolerance = 1e-6 of the internal forces.
     assert np.abs(kept["forces"] - direct["forces"]).max() <= 1e-6 * scale
     assert kept["D_max"] == pytest.approx(direct["D_max"], abs=1e-6)
+
+
+def test_run_with_low_rank_updates_equals_direct(tmp_path_factory):
+    """Hertz at 1.3e4 dofs: an elastic cylinder, whose Jacobians change only where contact
+    nodes enter or leave the active set. With solver.kept_rank the run factorises where many
+    nodes enter at once (the first contact) and updates at the other solves, in the same
+    Newton iterations, and its answer is the direct run's to Newton's tolerance (snes_rtol
+    1e-10 of the first residual, so 1e-8 relative on the forces leaves a hundredfold margin
+    for the conditioning)."""
+    from contactdamage.run import run_scene
+
+    comm = MPI.COMM_WORLD
+    summaries = {}
+    for rank in (0, -1):  # -1: the default, on for this elastic scene
+        scene = load_scene("hertz", ["geometry.fine_size=1.25e-4", f"solver.kept_rank={rank}",
+                                     "output.fields=false", "output.plots=false"])
+        out = comm.bcast(str(tmp_path_factory.mktemp(f"rank{rank}")) if comm.rank == 0
+                         else None)
+        summaries[rank] = run_scene(scene, out, comm, quiet=True)
+        summaries[rank]["forces"] = np.genfromtxt(f"{out}/history.csv", delimiter=",",
+                                                  names=True)["force"]
+    direct, updated = summaries[0], summaries[-1]
+    assert direct["num_dofs"] > linear.UPDATE_MIN_DOFS
+    assert direct["converged"] and updated["converged"]
+    assert direct["factorisations"] == direct["linear_solves"] and direct["kept_updates"] == 0
+    assert updated["snes_iterations"] == direct["snes_iterations"]
+    assert updated["factorisations"] + updated["kept_updates"] == updated["linear_solves"]
+    assert updated["factorisations"] <= updated["linear_solves"] // 4
+    np.testing.assert_allclose(updated["forces"], direct["forces"], rtol=1e-8)
+    for key in ("contact_force", "contact_width"):
+        assert updated[key] == pytest.approx(direct[key], rel=1e-8)

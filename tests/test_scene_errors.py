@@ -116,6 +116,7 @@ HUGE = [
     (GOOD, ["--set", "solver.refactor_iterations=-1"], "solver.refactor_iterations: must be >= 0"),
     (GOOD, ["--set", "solver.refactor_iterations=5000"],
      "solver.refactor_iterations: must be <= 1000"),
+    (GOOD, ["--set", "solver.kept_rank=-2"], "solver.kept_rank: must be >= 0 (or -1"),
     (GOOD, ["--set", "solver.energy_tolerance=1.5"], "solver.energy_tolerance: must be in [0, 1)"),
     (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
     ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
@@ -442,10 +443,11 @@ def test_petsc_options_on_the_command_line_reach_the_solver_for_that_run(tmp_pat
     assert not PETSc.Options().hasName("cd_ksp_converged_reason")
 
 
-@pytest.mark.parametrize("extra", [["--bogus", "3"], ["stray"]])
-def test_an_argument_that_is_no_petsc_option_is_refused(capsys, extra):
+@pytest.mark.parametrize("extra, stray", [(["--bogus", "3"], "--bogus 3"), (["stray"], "stray"),
+                                          (["-cd_pc_type", "lu", "stray"], "stray")])
+def test_an_argument_that_is_no_petsc_option_is_refused(capsys, extra, stray):
     with pytest.raises(SystemExit) as stopped:
         cli.main(["run", "hertz", *extra])
     assert stopped.value.code == cli.EXIT_BAD_INPUT
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "unrecognized arguments: " + " ".join(extra) in err
+    assert err.count("\n") == 1 and f"unrecognized arguments: {stray} (" in err

@@ -126,7 +126,7 @@ if comm.rank == 0:
     for ax, (key, label) in zip(axes, measures, strict=True):
         for method in dict.fromkeys(r["method"] for r in everything):
             mine = [r for r in everything if r["method"] == method and r["converged"]]
-            style = dict(marker="s", ls=":", ms=7) if "Akantu" in method else \
+            style = dict(marker="s", ls=":", ms=7) if method.startswith("Akantu") else \
                 dict(marker="^", ls=":", mfc="none") if "mesh)" in method else dict(marker="o")
             ax.loglog([r["solve_s"] for r in mine], [max(abs(r[key]), 1e-6) for r in mine],
                       label=method, **style)

@@ -10,8 +10,9 @@ built before). The points no other point beats in both time and error form the P
 front; the markdown says which method reaches a
 given accuracy first.
 
-With ``--peer-json`` (the ``summarize.py hertz`` output of ``../shared/peers/compare``, run
-in the same session) Akantu's points and ours on Akantu's meshes join the charts.
+With ``--peer-json`` (``benchmarks/results/peer_hertz.json`` of ``peer_hertz.py``, run in
+the same session: ``make peers`` runs both) Akantu's points and ours on Akantu's meshes
+join the charts.
 
 Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
 
@@ -51,7 +52,7 @@ TARGETS = (1e-2, 1e-3, 3e-4)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
-parser.add_argument("--peer-json", type=Path, help="summarize.py hertz --json output")
+parser.add_argument("--peer-json", type=Path, help="peer_hertz.py's peer_hertz.json")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call

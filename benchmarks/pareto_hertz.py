@@ -22,19 +22,16 @@ Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
 import argparse
 import json
 import logging
-import time
 from pathlib import Path
 
 import numpy as np
+from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
 
-from contactdamage.geometry import build_mesh
 from contactdamage.post import hertz
 from contactdamage.post.tables import pareto, which_to_pick, write_csv
-from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.stepping import run_steps
 from contactdamage.studies import hertz as hertz_study
 
 METHODS = {
@@ -63,18 +60,15 @@ p2_sizes = P2_SIZES[:2] if args.quick else P2_SIZES
 def measure(overrides: list[str]) -> dict:
     """One run: its dofs, Newton iterations, solve time and Hertz errors."""
     scene = load_scene("hertz", overrides + ["output.fields=false", "output.plots=false"])
-    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
-    comm.barrier()
-    start = time.perf_counter()
-    result = run_steps(problem, lambda record: None, log=lambda line: None)
-    solve = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    run = timed_steps(scene, comm)
+    problem, result = run.problem, run.result
     a, p0 = hertz_study.closed_form(scene)
     x, p = hertz_study.contact_pressures(problem)
     a_fit, p0_fit = hertz.fit(x, p)
     near = x < 1.5 * a
     exact = p0 * np.sqrt(np.clip(1 - (x[near] / a) ** 2, 0, None))
     row = {"dofs": problem.num_dofs(), "converged": result.converged,
-           "newton": sum(r.snes_iterations for r in result.history), "solve_s": solve,
+           "newton": sum(r.snes_iterations for r in result.history), "solve_s": run.wall,
            "err_a": a_fit / a - 1, "err_p0": p0_fit / p0 - 1,
            "profile": float(np.max(np.abs(p[near] - exact)) / p0)}
     problem.destroy()

@@ -19,17 +19,14 @@ Writes ``benchmarks/results/pareto_mindlin.{csv,md,png}``; not a test.
 import argparse
 import logging
 import math
-import time
 from pathlib import Path
 
 import numpy as np
+from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
 
-from contactdamage.geometry import build_mesh
 from contactdamage.post.tables import markdown, pareto, which_to_pick, write_csv
-from contactdamage.problem import DamageProblem
-from contactdamage.stepping import run_steps
 from contactdamage.studies import mindlin
 
 METHODS = {
@@ -54,19 +51,16 @@ def measure(method: str, overrides: list[str], h: float) -> dict:
     """One run: its dofs, Newton iterations, solve time and stick-zone errors."""
     settings = {**mindlin.DEFAULT, "method": method, "fine_size": h}
     scene = mindlin.scene(settings, *overrides, "output.plots=false")
-    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
     rows = []
-    comm.barrier()
-    start = time.perf_counter()
-    result = run_steps(problem, lambda record: rows.append(
-        mindlin.step_row(problem, settings["mu"], record.load_factor)), log=lambda line: None)
-    solve = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    run = timed_steps(scene, comm, lambda problem, record: rows.append(
+        mindlin.step_row(problem, settings["mu"], record.load_factor)))
+    problem, result = run.problem, run.result
     sheared = [r for r in rows if r["Q_over_muP"] > 1e-3]
     profile = mindlin.final_profile(problem, settings["mu"])
     inside = np.abs(profile["x"]) < profile["a"]
     traction = np.abs(profile["t"][inside]) - profile["exact"][inside]
     row = {"dofs": problem.num_dofs(), "converged": result.converged,
-           "newton": sum(r.snes_iterations for r in result.history), "solve_s": solve,
+           "newton": sum(r.snes_iterations for r in result.history), "solve_s": run.wall,
            "err_c": max((abs(r["error_pct"]) / 100 for r in sheared), default=math.nan),
            "traction_rms": float(np.sqrt(np.mean(traction**2)) / (settings["mu"]
                                                                  * profile["p0"]))}

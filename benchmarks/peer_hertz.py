@@ -32,15 +32,13 @@ import shutil
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
 
-from contactdamage.geometry import build_mesh
-from contactdamage.problem import DamageProblem
 from contactdamage.scene import load_scene
-from contactdamage.stepping import run_steps
 from contactdamage.studies import hertz as hertz_study
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -70,8 +68,8 @@ if comm.size > 1:
 missing = [name for name in NEEDED if not (args.peers / name).is_file()]
 if missing:
     sys.exit(f"peer_hertz: --peers {args.peers}: no {missing[0]} there (the peers' scripts)")
-if subprocess.run([str(args.peer_python), "-c", "import akantu"], capture_output=True,
-                  check=False).returncode if args.peer_python.exists() else True:
+if not args.peer_python.exists() or subprocess.run(
+        [str(args.peer_python), "-c", "import akantu"], capture_output=True).returncode:
     sys.exit(f"peer_hertz: --peer-python {args.peer_python}: cannot import akantu "
              "(make peer-venv)")
 if shutil.which("gmsh") is None:
@@ -113,19 +111,15 @@ def run_akantu(akantu_mesh: Path, name: str) -> dict:
 
 def run_ours(ours: Path, method: str) -> dict:
     """One contactdamage run in this process: the stepping timed, the same accuracy measure."""
-    scene = load_scene(str(scene_file), [f'geometry.path="{ours}"', method])
-    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=2))
-    records = []
-    start, cpu = time.perf_counter(), time.process_time()
-    result = run_steps(problem, records.append, log=lambda line: None)
-    solve, cpu = time.perf_counter() - start, time.process_time() - cpu
-    if not result.converged:
-        raise RuntimeError(f"contactdamage did not converge on {ours}: {result.reason}")
-    x, p = hertz_study.contact_pressures(problem)
-    row = {"dofs": problem.num_dofs(), "its": [r.snes_iterations for r in records],
-           "t_solve": solve, "cpu_solve": cpu,
+    run = timed_steps(load_scene(str(scene_file), [f'geometry.path="{ours}"', method]), comm)
+    records = run.result.history
+    if not run.result.converged:
+        raise RuntimeError(f"contactdamage did not converge on {ours}: {run.result.reason}")
+    x, p = hertz_study.contact_pressures(run.problem)
+    row = {"dofs": run.problem.num_dofs(), "its": [r.snes_iterations for r in records],
+           "t_solve": run.wall, "cpu_solve": run.cpu,
            **hertz_measures.measures(x, p, 2 * abs(records[-1].force))}
-    problem.destroy()
+    run.problem.destroy()
     return row
 
 

@@ -1,0 +1,42 @@
+"""A scene's load steps timed apart from its set-up, for the benchmarks that chart accuracy
+against time: the mesh is built and the forms compiled before the clock starts.
+
+    from timed_steps import timed_steps   # the scripts run from benchmarks/
+    run = timed_steps(scene, comm); ...; run.problem.destroy()
+"""
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mpi4py import MPI
+
+from contactdamage.geometry import build_mesh
+from contactdamage.problem import DamageProblem
+from contactdamage.scene import Scene
+from contactdamage.stepping import RunResult, StepRecord, run_steps
+
+
+@dataclass
+class TimedSteps:
+    """A run's problem (in its last state; the caller destroys it), how the run ended, and
+    the seconds of its load steps: wall time of the slowest rank, this process's CPU time."""
+
+    problem: DamageProblem
+    result: RunResult
+    wall: float
+    cpu: float
+
+
+def timed_steps(scene: Scene, comm: MPI.Comm,
+                on_step: Callable[[DamageProblem, StepRecord], None] | None = None
+                ) -> TimedSteps:
+    """Build ``scene``'s problem, then run its load steps on the clock (no progress lines;
+    ``on_step`` sees the problem after each converged step)."""
+    problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
+    comm.barrier()
+    start, cpu = time.perf_counter(), time.process_time()
+    result = run_steps(problem, (lambda record: None) if on_step is None else
+                       (lambda record: on_step(problem, record)), log=lambda line: None)
+    wall = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+    return TimedSteps(problem, result, wall, time.process_time() - cpu)

@@ -123,7 +123,6 @@ class LowRankUpdate:
         self.max_rank = max_rank
         self.rank_limit = 0  # set by each factorisation: max_rank, or less on large systems
         self.atol = 0.0
-        self.residual = 0.0  # |J x − b| / |b| of the last update
         self.refusal = ""  # why the last refused update was: "wide", "columns", "inaccurate"
         self.resolve_seconds = 0.0  # its re-solve F⁻¹ b
         self.factor = None  # F's CSR on this rank: row offsets, global columns, values
@@ -212,6 +211,7 @@ class LowRankUpdate:
         self.refusal = "wide"
         if self.rank_limit == 0:
             return None
+        self.direct.getPC().setReusePreconditioner(True)  # the solves below are with F's
         change = self._change(J)
         if change is None:
             return None
@@ -256,10 +256,9 @@ class LowRankUpdate:
         x.array[:] = y.array - Z @ weights
         J.mult(x, y)
         y.axpy(-1.0, b)
-        residual, size = y.norm(), b.norm()
+        residual = y.norm()
         y.destroy()
-        self.residual = residual / size if size > 0 else 0.0
-        if residual > max(UPDATE_RTOL * size, self.atol):
+        if residual > max(UPDATE_RTOL * b.norm(), self.atol):
             self.refusal = "inaccurate"
             return None
         return len(new)
@@ -346,7 +345,6 @@ class KeptFactorisation:
                 self.due = self.refactor_iterations == 0
             else:
                 start = time.perf_counter()
-                self.pc.setReusePreconditioner(True)
                 columns = self.update.solve(A, b, x)
                 if columns is not None:
                     self.counts.updates += 1

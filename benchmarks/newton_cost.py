@@ -125,7 +125,8 @@ if comm.rank == 0:
             f"{r['resolve_s']} | {r['steps_s']} | "
             f"{r['wall_s']} | {r['D_max']:.6f} | {r['peak_force']:.6e} |")
     lines += ["", "Ratios (same round; a Newton iteration: the load steps' time over the "
-              "Newton iterations, against one re-solve of the update run):", ""]
+              "Newton iterations, against one re-solve of the update run, or where it made "
+              "none one GMRES iteration of the kept run):", ""]
     for case in CASES:
         for rnd in range(args.rounds):
             pair = {r["mode"]: r for r in rows if r["case"] == case and r["round"] == rnd}

@@ -266,6 +266,8 @@ class TwoBodyContact(contact.FacetTerms):
         self._nodal = None
         self._forms()
         self._bc_rows = self._dirichlet_rows()
+        self._kept: dict[str, PETSc.Mat] = {}  # the coupling's matrices, refilled per Jacobian
+        self._free_rows = None  # the coupling's row scaling: 0 on the Dirichlet rows
         self._r = fem_petsc.create_vector(self.residual_form)
         self._tmp = self._r.duplicate()
         self._check_initial_overlap()
@@ -428,35 +430,68 @@ class TwoBodyContact(contact.FacetTerms):
         if self.slave_forms is not None:
             b.axpy(1.0, self._assemble(self.slave_forms[0]))
 
-    def _tangent(self, du_form, dum_form) -> PETSc.Mat:
-        """``dr/du + dr/du_m P`` of one form pair (a new matrix)."""
-        A_u = fem_petsc.assemble_matrix(du_form)
-        A_u.assemble()
-        A_m = fem_petsc.assemble_matrix(dum_form)
-        A_m.assemble()
-        K = A_m.matMult(self.P)
-        K.axpy(1.0, A_u, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        A_u.destroy()
-        A_m.destroy()
-        return K
+    def _assembled(self, key: str, form) -> PETSc.Mat:
+        """``form``'s matrix, assembled into the one kept under ``key`` (the form's pattern,
+        fixed)."""
+        A = self._kept.get(key)
+        if A is None:
+            A = self._kept[key] = fem_petsc.create_matrix(form)
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, form)
+        A.assemble()
+        return A
+
+    def _sum(self, key: str, terms: list[tuple[float, PETSc.Mat]]) -> PETSc.Mat:
+        """``sum(a M for a, M in terms)`` into the matrix kept under ``key``, whose pattern is
+        the union of the terms' (their patterns are fixed: found once, on the first call)."""
+        S = self._kept.get(key)
+        if S is None:
+            (a, M), rest = terms[0], terms[1:]
+            S = self._kept[key] = M.copy()
+            S.scale(a)
+            for a, M in rest:
+                S.axpy(a, M, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            return S
+        S.zeroEntries()
+        for a, M in terms:
+            S.axpy(a, M, PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
+        return S
+
+    def _product(self, key: str, A: PETSc.Mat, B: PETSc.Mat, transpose: bool = False
+                 ) -> PETSc.Mat:
+        """``A B`` (``A^T B``) into the matrix kept under ``key``: the symbolic product is
+        made once, on the first call."""
+        C = self._kept.get(key)
+        C = A.transposeMatMult(B, C) if transpose else A.matMult(B, C)
+        self._kept[key] = C
+        return C
+
+    def _tangent(self, key: str, du_form, dum_form) -> PETSc.Mat:
+        """``dr/du + dr/du_m P`` of one form pair (kept under ``key``)."""
+        A_m = self._product(f"{key}_m P", self._assembled(f"{key}_m", dum_form), self.P)
+        return self._sum(key, [(1.0, A_m), (1.0, self._assembled(f"{key}_u", du_form))])
 
     def coupling(self) -> PETSc.Mat:
         """``(I - P)^T (dr/du + dr/du_m P) + dr_s/du + dr_s/du_m P`` with the Dirichlet rows
-        zeroed (a new matrix).
+        zeroed (kept: its pattern and those of its products are made once, at the first
+        Jacobian; the caller must not destroy it).
 
         The columns of the Dirichlet dofs are kept: the bulk's lifting accounts for its own
-        zeroed columns only, and a full column here is the exact Newton tangent.
+        zeroed columns only, and a full column here is the exact Newton tangent. The rows
+        are zeroed by a row scaling, which keeps their (explicit zero) entries: the pattern
+        stays the same from one Jacobian to the next.
         """
-        K = self._tangent(self.du_form, self.dum_form)
-        C = self.P.transposeMatMult(K)
-        C.scale(-1.0)
-        C.axpy(1.0, K, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        K.destroy()
+        K = self._tangent("K", self.du_form, self.dum_form)
+        terms = [(-1.0, self._product("P^T K", self.P, K, transpose=True)), (1.0, K)]
         if self.slave_forms is not None:
-            K_s = self._tangent(*self.slave_forms[1:])
-            C.axpy(1.0, K_s, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-            K_s.destroy()
-        C.zeroRows(self._bc_rows, diag=0.0)
+            terms.append((1.0, self._tangent("K_s", *self.slave_forms[1:])))
+        C = self._sum("C", terms)
+        if self._free_rows is None:  # 1, and 0 on the Dirichlet rows
+            self._free_rows = C.createVecLeft()
+            self._free_rows.set(1.0)
+            self._free_rows.setValues(self._bc_rows, np.zeros(len(self._bc_rows)))
+            self._free_rows.assemble()
+        C.diagonalScale(L=self._free_rows)
         return C
 
     def create_matrix(self, A_bulk: PETSc.Mat) -> PETSc.Mat:
@@ -466,17 +501,13 @@ class TwoBodyContact(contact.FacetTerms):
         would drop its pattern.
         """
         J = A_bulk.copy()
-        C = self.coupling()
-        J.axpy(1.0, C, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
-        C.destroy()
+        J.axpy(1.0, self.coupling(), PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
         return J
 
     def add_coupling(self, J: PETSc.Mat) -> None:
         """``J += coupling``: ``J`` holds the bulk's Jacobian, in the pattern of
         :meth:`create_matrix`."""
-        C = self.coupling()
-        J.axpy(1.0, C, PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
-        C.destroy()
+        J.axpy(1.0, self.coupling(), PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
 
     # --- sensors ----------------------------------------------------------------------------
 
@@ -497,5 +528,7 @@ class TwoBodyContact(contact.FacetTerms):
             self.friction.commit()
 
     def destroy(self) -> None:
-        for obj in (self.P, self._r, self._tmp):
+        for obj in (self.P, self._r, self._tmp, *self._kept.values()):
             obj.destroy()
+        if self._free_rows is not None:
+            self._free_rows.destroy()

@@ -257,6 +257,29 @@ def test_jacobian_matches_finite_differences(overrides):
     problem.destroy()
 
 
+@pytest.mark.parametrize("method", ["penalty", "nitsche"])
+def test_the_kept_coupling_follows_the_active_set(method):
+    """The coupling's matrices are kept from one Jacobian to the next (their patterns and
+    products made once): at three states in a row, each with its own active set, the
+    Jacobian still matches central differences, and its pattern stays the same."""
+    problem = problem_of(['geometry.interface="nonmatching"', f'contact.0.method="{method}"'])
+    problem.set_load(1.0)
+    solver = DisplacementSolver(problem)
+    patterns, active = [], []
+    for seed in (3, 11, 29):
+        x, dx = _random_state(problem, solver, seed=seed)
+        _assert_coupled_jacobian(solver, x, dx)
+        offsets, columns, _ = solver.A.getValuesCSR()
+        patterns.append((offsets.copy(), columns.copy()))
+        active.append(problem.pairing.nodal()["trial_pressure"] > 0)
+    assert all(np.array_equal(p[0], patterns[0][0]) and np.array_equal(p[1], patterns[0][1])
+               for p in patterns)
+    changed = [not np.array_equal(a, active[0]) for a in active[1:]]
+    assert problem.comm.allreduce(any(changed), op=MPI.LOR)  # the states differ in contact
+    solver.destroy()
+    problem.destroy()
+
+
 @pytest.mark.parametrize("state", ["stick", "slip"])
 @pytest.mark.parametrize("method, theta", [("penalty", 1), ("nitsche", 1), ("nitsche", 0),
                                            ("nitsche", -1)])

@@ -6,7 +6,10 @@ refined at the contact (``geometry.fine_size``) and run as a user runs it (meshi
 included; fields and plots off), each case in a process of its own so that its peak memory
 is its own:
 
-* ``MUMPS``: the default, an LU factorisation per Newton iteration;
+* ``MUMPS``: the default: an LU factorisation, kept while the Jacobian changes only in a
+  few contact dofs (exact low-rank updates, ``solver.kept_rank``, docs/solver.md);
+* ``MUMPS-refactor``: ``solver.kept_rank = 0``, a factorisation per Newton iteration (the
+  baseline of the updates, in the same run);
 * ``BoomerAMG``: ``solver.linear_solver = "gamg"`` with the PETSc options
   ``-cd_pc_type hypre -cd_ksp_rtol 1e-8``: GMRES on hypre's BoomerAMG, to 1e-8 relative.
   (GAMG itself, and ML, took more time at 1.3e4 and 9e4 dofs; GAMG with the rigid-body
@@ -38,6 +41,7 @@ import numpy as np
 SIZES = (1.25e-4, 4.5e-5, 2.25e-5, 1.2e-5)  # element size at the contact (m)
 SOLVERS = {
     "MUMPS": ([], {}),
+    "MUMPS-refactor": (["solver.kept_rank=0"], {}),
     "BoomerAMG": (['solver.linear_solver="gamg"'], {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
 }
 # Open MPI refuses root and more ranks than cores unless told (harmless otherwise).
@@ -152,6 +156,15 @@ def write(rows: list[dict], folder: Path) -> None:
         "speedup": ("speed-up", ".2f"), "rss_GB": ("memory (GB)", ".2f"),
         "kB_per_dof": ("kB / dof", ".2f"), "force_N": ("contact force (N)", ".6e"),
         "converged": ("converged", "")})
+    updated = [(r, serial_or_not) for r in rows if r["solver"] == "MUMPS"
+               for serial_or_not in rows if serial_or_not["solver"] == "MUMPS-refactor"
+               and (serial_or_not["ranks"], serial_or_not["fine_size"])
+               == (r["ranks"], r["fine_size"])]
+    if updated:
+        lines += ["", "The exact low-rank updates: wall time of MUMPS-refactor (a factorisation "
+                  "per Newton iteration) over MUMPS (the default), the same ranks and size:", ""]
+        lines += [f"- {r['dofs']} dofs, {r['ranks']} rank(s): {base['wall_s'] / r['wall_s']:.2f}"
+                  for r, base in updated]
     lines += ["", "Fitted exponent p of time ~ dofs^p over the sizes of 5e4 dofs and more:", ""]
     fig, ax = plt.subplots(figsize=(6.5, 4.6), constrained_layout=True)
     for key in dict.fromkeys((r["solver"], r["ranks"]) for r in rows):

@@ -56,6 +56,75 @@ class BodyPoints:
     points: np.ndarray
 
 
+class CellJacobian:
+    """The cell integrals of a Jacobian form, kept as a matrix while what they depend on is
+    unchanged; the rest of the form (facets: contact, friction) is assembled every time.
+
+    An elastic body's stiffness, or a damaged one's while the staggered loop holds its damage,
+    is the same at every Newton iteration: assembling it is a third of an iteration's cost at
+    1e5 dofs, beside its re-solve. The matrix is a function of the cell integrals'
+    coefficients and constants alone, so it is reassembled exactly when one of their arrays
+    differs from the copy taken at its last assembly (under a Newton scheme the damage
+    follows u: every time).
+
+    Args:
+        jacobian: The Jacobian (UFL).
+    """
+
+    def __init__(self, jacobian: ufl.Form):
+        from ufl.algorithms import expand_derivatives
+
+        expanded = expand_derivatives(jacobian)
+        cells = ufl.Form([i for i in expanded.integrals() if i.integral_type() == "cell"])
+        rest = [i for i in expanded.integrals() if i.integral_type() != "cell"]
+        self.cell_form = fem.form(cells)
+        self.rest_form = fem.form(ufl.Form(rest)) if rest else None
+        self._inputs = [c.x.array for c in cells.coefficients()] + [
+            c.value for c in cells.constants()]
+        self._seen: list[np.ndarray] | None = None  # the inputs at the last assembly
+        self.matrix: PETSc.Mat | None = None
+        self._target: PETSc.Mat | None = None  # the A whose pattern the matrix has
+        self.assemblies = 0  # of the cell integrals
+
+    def cell_matrix(self, bcs: list) -> PETSc.Mat:
+        """The cell integrals' matrix (in the pattern of the last :meth:`assemble`'s ``A``)
+        with the Dirichlet rows and columns of ``bcs`` zeroed and 1 on their diagonal
+        (``bcs`` must be the same at every call)."""
+        same = self._seen is not None and all(
+            np.array_equal(a, b) for a, b in zip(self._inputs, self._seen, strict=True))
+        if self.matrix.getComm().tompi4py().allreduce(same, op=MPI.LAND):  # assembly is
+            return self.matrix  # collective: every rank decides alike
+        self.matrix.zeroEntries()
+        fem_petsc.assemble_matrix(self.matrix, self.cell_form, bcs=bcs)
+        self.matrix.assemble()
+        self._seen = [np.array(a, copy=True) for a in self._inputs]
+        self.assemblies += 1
+        return self.matrix
+
+    def assemble(self, A: PETSc.Mat, bcs: list) -> None:
+        """The whole Jacobian into ``A`` (assembled, its pattern holding the form's).
+
+        The kept matrix has ``A``'s pattern (a duplicate of it, made again for another
+        ``A``), so its values are copied over in one piece; the facet terms then add to
+        them, and their Dirichlet diagonal is inserted as 1 over the kept 1.
+        """
+        # SNES hands over a new wrapper of its matrix at every call: compare the objects.
+        # The reference held keeps the old one alive, so its address cannot come back as
+        # that of another matrix.
+        if self._target is None or self._target.handle != A.handle:
+            self.destroy()
+            self.matrix, self._target, self._seen = A.duplicate(), A, None
+        self.cell_matrix(bcs).copy(A, PETSc.Mat.Structure.SAME_NONZERO_PATTERN)
+        if self.rest_form is not None:
+            fem_petsc.assemble_matrix(A, self.rest_form, bcs=bcs, diagonal=1.0)
+        A.assemble()
+
+    def destroy(self) -> None:
+        if self.matrix is not None:
+            self.matrix.destroy()
+        self.matrix = self._target = None
+
+
 class DamageProblem:
     """Spaces, history and forms of a damage scene on one mesh.
 
@@ -292,6 +361,7 @@ class DamageProblem:
         self.internal_form = fem.form(internal)
         self.residual_form = fem.form(residual)
         self.jacobian_form = fem.form(jacobian)
+        self.cell_jacobian = CellJacobian(jacobian)
         if self.monolithic:
             self._nonlocal_forms(v, du)
         if self.dissipation_control:
@@ -463,6 +533,7 @@ class DamageProblem:
             self.regularisation.destroy()
         if self.pairing is not None:
             self.pairing.destroy()
+        self.cell_jacobian.destroy()
 
     def commit_history(self) -> None:
         """Accept the trial state as the history of the converged step."""
@@ -604,14 +675,15 @@ class DamageProblem:
         return fem_petsc.create_vector(self.residual_form)
 
     def create_jacobian(self) -> PETSc.Mat:
-        """A matrix for :meth:`assemble_jacobian`: the bulk's pattern, or with a contact
-        between two bodies the union of the bulk's and the coupling's, into which the bulk
-        assembles directly."""
+        """A matrix for :meth:`assemble_jacobian`: the Jacobian form's pattern, or with a
+        contact between two bodies the union of it and the coupling's."""
         A = fem_petsc.create_matrix(self.jacobian_form)
-        if self.pairing is None:
-            return A
+        # Assembled once, so that its pattern is used: assembling an empty preallocated
+        # matrix (the facet terms alone, before the kept cell matrix is added) would drop it.
         fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
         A.assemble()
+        if self.pairing is None:
+            return A
         union = self.pairing.create_matrix(A)
         A.destroy()
         return union
@@ -640,9 +712,7 @@ class DamageProblem:
     def assemble_jacobian(self, A: PETSc.Mat) -> None:
         """The Jacobian at the state last given to :meth:`assemble_residual` into ``A``
         (from :meth:`create_jacobian`)."""
-        A.zeroEntries()
-        fem_petsc.assemble_matrix(A, self.jacobian_form, bcs=self.bcs)
-        A.assemble()
+        self.cell_jacobian.assemble(A, self.bcs)
         if self.pairing is not None:
             self.pairing.add_coupling(A)
 

@@ -279,3 +279,57 @@ def test_xdmf_time_series_is_complete(shared_tmp):
     # Uniform tension beyond the peak: every cell carries the same, non-zero damage.
     d = dataset(grids[-1].find("Attribute[@Name='D']/DataItem"))
     assert d.min() > 0.5 and np.ptp(d) < 1e-10
+
+
+@pytest.mark.parametrize("scene_name, overrides", [
+    ("block_compression_friction", []),  # rigid contact with friction: facet terms
+    ("eccentric_blocks", ['model.regularisation="gradient"']),  # two bodies: a wider pattern
+])
+def test_the_kept_cell_jacobian_follows_the_damage(scene_name, overrides):
+    """The bulk's Jacobian is kept while its coefficients are unchanged: with new damage it
+    is assembled again (and with the old back again: one state is kept), with nothing
+    changed it is not, and each time the Jacobian equals one assembled from the whole form
+    (to rounding: the facet terms are summed apart)."""
+    from petsc4py import PETSc
+
+    import dolfinx.fem.petsc as fem_petsc
+
+    from contactdamage import compat
+
+    scene = load_scene(scene_name, overrides)
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    problem.set_load(0.3)
+    A, b = problem.create_jacobian(), problem.create_residual()
+    x = compat.petsc_vec(problem.u).copy()
+    rng = np.random.default_rng(5 + MPI.COMM_WORLD.rank)
+    x.array[:] = 1e-5 * rng.standard_normal(len(x.array))
+    problem.assemble_residual(x, b)
+
+    def whole_form():
+        B = fem_petsc.create_matrix(problem.jacobian_form)
+        fem_petsc.assemble_matrix(B, problem.jacobian_form, bcs=problem.bcs)
+        B.assemble()
+        if problem.pairing is not None:
+            B = problem.pairing.create_matrix(B)  # the union pattern, the coupling added
+        return B
+
+    def difference():
+        problem.assemble_jacobian(A)
+        B = whole_form()
+        B.axpy(-1.0, A, PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+        return B.norm(PETSc.NormType.FROBENIUS) / A.norm(PETSc.NormType.FROBENIUS)
+
+    kept = problem.cell_jacobian
+    assert difference() < 1e-14
+    first = kept.assemblies
+    D0 = problem.D.x.array.copy()
+    if MPI.COMM_WORLD.rank == 0:  # one rank's change: every rank assembles (collective)
+        problem.D.x.array[:] = 0.5 * rng.random(len(D0))
+    assert difference() < 1e-14
+    assert kept.assemblies == first + 1
+    problem.D.x.array[:] = D0
+    assert difference() < 1e-14
+    assert kept.assemblies == first + 2
+    assert difference() < 1e-14
+    assert kept.assemblies == first + 2  # nothing changed: kept
+    problem.destroy()

@@ -28,9 +28,12 @@ from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps
 
 from mpi4py import MPI
 
-import ufl
+from petsc4py import PETSc
+
+import dolfinx.fem.petsc as fem_petsc
 from dolfinx import fem
 
+from contactdamage import compat
 from contactdamage.post.tables import fastest_within, markdown, pareto, write_csv
 from contactdamage.studies import brazilian
 
@@ -76,10 +79,10 @@ def centre_ratio(problem, scene, load: float) -> float:
     w.interpolate(lambda x: np.vstack([np.where(x[1] > R / 2, np.sin(np.pi * (x[1] - R / 2)
                                                                      / R) ** 2, 0.0),
                                        np.zeros(x.shape[1])]))
-    work = sum((1 - problem.D) * ufl.inner(problem.effective_stress(problem.u, b.params),
-                                           ufl.sym(ufl.grad(w))) * problem.thickness
-               * problem.dx(b.tag) for b in problem.bodies)
-    work = comm.allreduce(fem.assemble_scalar(fem.form(work)), op=MPI.SUM)
+    internal = fem_petsc.assemble_vector(problem.internal_form)  # int sigma : eps(v), all v
+    internal.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    work = internal.dot(compat.petsc_vec(w))
+    internal.destroy()
     mean = -work / (problem.thickness * R / 4)  # int psi dy over (R/2, R) = R / 4
     return float(mean / brazilian.splitting_stress(load, scene))
 

@@ -267,7 +267,10 @@ class TwoBodyContact(contact.FacetTerms):
         self._forms()
         self._bc_rows = self._dirichlet_rows()
         self._kept: dict[str, PETSc.Mat] = {}  # the coupling's matrices, refilled per Jacobian
-        self._free_rows = None  # the coupling's row scaling: 0 on the Dirichlet rows
+        self._free_rows = self.P.createVecLeft()  # the coupling's row scaling: 1, and 0 on
+        self._free_rows.set(1.0)  # the Dirichlet rows
+        self._free_rows.setValues(self._bc_rows, np.zeros(len(self._bc_rows)))
+        self._free_rows.assemble()
         self._r = fem_petsc.create_vector(self.residual_form)
         self._tmp = self._r.duplicate()
         self._check_initial_overlap()
@@ -486,11 +489,6 @@ class TwoBodyContact(contact.FacetTerms):
         if self.slave_forms is not None:
             terms.append((1.0, self._tangent("K_s", *self.slave_forms[1:])))
         C = self._sum("C", terms)
-        if self._free_rows is None:  # 1, and 0 on the Dirichlet rows
-            self._free_rows = C.createVecLeft()
-            self._free_rows.set(1.0)
-            self._free_rows.setValues(self._bc_rows, np.zeros(len(self._bc_rows)))
-            self._free_rows.assemble()
         C.diagonalScale(L=self._free_rows)
         return C
 
@@ -528,7 +526,5 @@ class TwoBodyContact(contact.FacetTerms):
             self.friction.commit()
 
     def destroy(self) -> None:
-        for obj in (self.P, self._r, self._tmp, *self._kept.values()):
+        for obj in (self.P, self._r, self._tmp, self._free_rows, *self._kept.values()):
             obj.destroy()
-        if self._free_rows is not None:
-            self._free_rows.destroy()

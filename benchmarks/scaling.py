@@ -156,10 +156,9 @@ def write(rows: list[dict], folder: Path) -> None:
         "speedup": ("speed-up", ".2f"), "rss_GB": ("memory (GB)", ".2f"),
         "kB_per_dof": ("kB / dof", ".2f"), "force_N": ("contact force (N)", ".6e"),
         "converged": ("converged", "")})
-    updated = [(r, serial_or_not) for r in rows if r["solver"] == "MUMPS"
-               for serial_or_not in rows if serial_or_not["solver"] == "MUMPS-refactor"
-               and (serial_or_not["ranks"], serial_or_not["fine_size"])
-               == (r["ranks"], r["fine_size"])]
+    refactor = {(r["ranks"], r["fine_size"]): r for r in rows if r["solver"] == "MUMPS-refactor"}
+    updated = [(r, refactor[r["ranks"], r["fine_size"]]) for r in rows
+               if r["solver"] == "MUMPS" and (r["ranks"], r["fine_size"]) in refactor]
     if updated:
         lines += ["", "The exact low-rank updates: wall time of MUMPS-refactor (a factorisation "
                   "per Newton iteration) over MUMPS (the default), the same ranks and size:", ""]

@@ -77,7 +77,7 @@ with tempfile.TemporaryDirectory() as tmp:
                 s, c = res["summary"], res["counts"]
                 fresh = c.fresh_seconds / max(c.factorisations, 1)
                 per_kept_it = c.kept_seconds / c.kept_iterations if c.kept_iterations else 0.0
-                resolve = c.resolve_seconds / c.updates if c.updates else 0.0
+                resolve = c.resolve_seconds / c.resolves if c.resolves else 0.0
                 rows.append({
                     "case": case, "round": rnd, "mode": mode, "dofs": s["num_dofs"],
                     "converged": s["converged"], "steps": s["steps"],

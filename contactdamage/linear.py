@@ -47,10 +47,15 @@ UPDATE_SPAN = 2.0
 # Below this many dofs a factorisation costs about a millisecond, less than an update's
 # bookkeeping (measured: 1 ms against 3 ms on the frictional-base block, 700 dofs).
 UPDATE_MIN_DOFS = 10_000
-# A column F⁻¹ e_j costs about a sixth of a re-solve in MUMPS's multiple right-hand-side
-# solve, a factorisation about ten re-solves (Hertz, 9.2e4 dofs): a solve that needs more new
-# columns than this factorises instead.
-UPDATE_NEW_COLUMNS = 32
+# Hertz, 9.2e4 dofs, in re-solves: a numeric factorisation costs about 8; 64 new columns
+# cost 4 in MUMPS's sparse multiple right-hand-side solve (one rank), 8 in its dense one. A
+# solve that needs more new columns than this factorises instead (the load steps: 0.80 of
+# their time with 32, 5 factorisations instead of 11).
+UPDATE_NEW_COLUMNS = 64
+# Up to this many new columns are solved for in one dense solve with the right-hand side;
+# more, in a sparse solve and a re-solve (the same case: 1.8 against 1.9 re-solves at 8
+# columns, 4.8 against 3.1 at 32).
+DENSE_COLUMNS = 8
 # solver.kept_rank = -1 (the default) where every body is elastic.
 AUTO_RANK = 500
 # An entry of J − F counts as a change above this fraction of F's largest row sum (the
@@ -80,8 +85,9 @@ class SolveCounts:
     """What the linear solves of one solver cost: solves, factorisations, Krylov
     iterations on kept factorisations, the seconds spent in solves with a new
     factorisation and in those on a kept one, and the solves by an exact low-rank update of
-    a kept factorisation with the columns F⁻¹ e_j they computed and the seconds of their
-    re-solves y = F⁻¹ b alone."""
+    a kept factorisation with the columns F⁻¹ e_j they computed; of those updates that
+    needed no new column, the number and the seconds of their re-solves y = F⁻¹ b alone
+    (the others solve for y with their columns)."""
 
     solves: int = 0
     factorisations: int = 0
@@ -90,6 +96,7 @@ class SolveCounts:
     kept_seconds: float = 0.0
     updates: int = 0
     update_columns: int = 0
+    resolves: int = 0
     resolve_seconds: float = 0.0
 
     def add(self, other: SolveCounts) -> None:
@@ -143,7 +150,7 @@ class LowRankUpdate:
         self.factor = F.getValuesCSR()  # a copy: F's values are assembled over
         self.scale = F.norm(PETSc.NormType.NORM_INFINITY)  # at least its largest entry
         self.first_row = F.getOwnershipRange()[0]
-        self.Z = np.empty((len(self.factor[0]) - 1, 16))
+        self.Z = np.empty((len(self.factor[0]) - 1, 16), order="F")  # columns contiguous
 
     def _change(self, J: PETSc.Mat) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """J − F on this rank's rows, as global rows, columns and values (None: J has
@@ -164,41 +171,74 @@ class LowRankUpdate:
             return None
         return rows, columns[changed], diff[changed]
 
-    def _add_columns(self, dofs: np.ndarray, template: PETSc.Vec) -> None:
-        """Z's columns for the global ``dofs`` (sorted, the same on every rank): solves
-        F z = e_j, all in one multiple right-hand-side solve where the factorisation has
-        one (MUMPS)."""
-        local, size = template.getLocalSize(), template.getSize()
+    def _add_columns(self, dofs: np.ndarray, rhs: PETSc.Vec) -> np.ndarray:
+        """Z's columns for the global ``dofs`` (sorted, the same on every rank), solving
+        F z = e_j, and F⁻¹ ``rhs``, which it returns (this rank's rows).
+
+        With MUMPS, a few columns are solved for with ``rhs`` in one dense multiple
+        right-hand-side solve, which reads the factor once for all; more than
+        :data:`DENSE_COLUMNS` in a sparse one on one rank (MUMPS's forward substitution then
+        skips the zeros of e_j: half the time at 64 columns), then ``rhs`` alone."""
+        local, size = rhs.getLocalSize(), rhs.getSize()
         start = self.first_row
         owned = np.flatnonzero((dofs >= start) & (dofs < start + local))
-        block = np.zeros((local, len(dofs)))
+        held, k = len(self.dofs), len(dofs)
+        if held + k > self.Z.shape[1]:  # appended, not sorted in: Z is n x |S|
+            grown = np.empty((len(self.Z), max(2 * self.Z.shape[1], held + k)), order="F")
+            grown[:, :held] = self.Z[:, :held]
+            self.Z = grown
+        columns = self.Z[:, held:held + k]  # a view, written below
+        y = np.empty(local)
+        # Serial only: on 2 ranks PETSc 3.18's sparse MUMPS solve returned wrong columns
+        # (the update's residual test refused them: tests/test_linear.py).
+        sparse = k > DENSE_COLUMNS and self.comm.size == 1
+        width = k + (0 if sparse else 1)
         try:
-            B = PETSc.Mat().createDense(((local, size), (None, len(dofs))), comm=self.comm)
-            B.setUp()
-            B.getDenseArray()[dofs[owned] - start, owned] = 1.0
-            B.assemble()
-            X = B.duplicate()
+            if sparse:  # E as the transpose of an AIJ matrix, which MUMPS reads as sparse
+                Et = PETSc.Mat().createAIJ(((None, k), (local, size)), nnz=(1, 1),
+                                           comm=self.comm)
+                Et.setUp()
+                for j in owned:
+                    Et.setValue(j, dofs[j], 1.0)
+                Et.assemble()
+                B = PETSc.Mat().createTranspose(Et)
+                Et.destroy()  # B holds its own reference
+            else:
+                B = PETSc.Mat().createDense(((local, size), (None, width)), comm=self.comm)
+                B.setUp()
+                dense = B.getDenseArray()
+                dense[dofs[owned] - start, owned] = 1.0
+                dense[:, -1] = rhs.array_r
+                B.assemble()
+            X = PETSc.Mat().createDense(((local, size), (None, width)), comm=self.comm)
+            X.setUp()
+            X.assemble()
             self.direct.getPC().getFactorMatrix().matSolve(B, X)
-            block[:] = X.getDenseArray()
+            solved = X.getDenseArray()  # column-major, as Z
+            columns[:] = solved[:, :k]
+            if not sparse:
+                y[:] = solved[:, -1]
             B.destroy()
             X.destroy()
+            if sparse:
+                z = rhs.duplicate()
+                self.direct.solve(rhs, z)
+                y[:] = z.array_r
+                z.destroy()
         except PETSc.Error:  # a factorisation without multiple right-hand sides
-            e, z = template.duplicate(), template.duplicate()
-            for k, dof in enumerate(dofs):
+            e, z = rhs.duplicate(), rhs.duplicate()
+            for j, dof in enumerate(dofs):
                 e.zeroEntries()
                 if start <= dof < start + local:
                     e.array[dof - start] = 1.0
                 self.direct.solve(e, z)
-                block[:, k] = z.array
+                columns[:, j] = z.array_r
+            self.direct.solve(rhs, z)
+            y[:] = z.array_r
             e.destroy()
             z.destroy()
-        held = len(self.dofs)
-        if held + len(dofs) > self.Z.shape[1]:  # appended, not sorted in: Z is n x |S|
-            grown = np.empty((len(self.Z), max(2 * self.Z.shape[1], held + len(dofs))))
-            grown[:, :held] = self.Z[:, :held]
-            self.Z = grown
-        self.Z[:, held:held + len(dofs)] = block
         self.dofs = np.concatenate([self.dofs, dofs])
+        return y
 
     def solve(self, J: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> int | None:
         """x = J⁻¹ b by the update (collective). Returns the number of new columns it
@@ -223,8 +263,14 @@ class LowRankUpdate:
         self.refusal = "columns"  # a new factorisation, of J, is then cheaper
         if len(new) > UPDATE_NEW_COLUMNS:
             return None
+        y = b.duplicate()
         if len(new):
-            self._add_columns(new, b)
+            y.array[:] = self._add_columns(new, b)
+            self.resolve_seconds = 0.0  # no re-solve of its own
+        else:
+            start = time.perf_counter()
+            self.direct.solve(b, y)
+            self.resolve_seconds = time.perf_counter() - start
         held = len(self.dofs)
         order = np.argsort(self.dofs)
         columns_of_S = order[np.searchsorted(self.dofs, S, sorter=order)]
@@ -238,10 +284,6 @@ class LowRankUpdate:
         M = np.zeros((len(S), len(S)))
         M[np.searchsorted(S, rows), np.searchsorted(S, columns)] = diff
         M = self.comm.allreduce(M, op=MPI.SUM)
-        y = b.duplicate()
-        start = time.perf_counter()
-        self.direct.solve(b, y)
-        self.resolve_seconds = time.perf_counter() - start
         y_S = np.zeros(len(S))
         y_S[mine] = y.array[at]
         y_S = self.comm.allreduce(y_S, op=MPI.SUM)
@@ -258,7 +300,7 @@ class LowRankUpdate:
         y.axpy(-1.0, b)
         residual = y.norm()
         y.destroy()
-        if residual > max(UPDATE_RTOL * b.norm(), self.atol):
+        if not residual <= max(UPDATE_RTOL * b.norm(), self.atol):  # NaN too
             self.refusal = "inaccurate"
             return None
         return len(new)
@@ -349,7 +391,9 @@ class KeptFactorisation:
                 if columns is not None:
                     self.counts.updates += 1
                     self.counts.update_columns += columns
-                    self.counts.resolve_seconds += self.update.resolve_seconds
+                    if columns == 0:  # a re-solve of its own (else one with the columns)
+                        self.counts.resolves += 1
+                        self.counts.resolve_seconds += self.update.resolve_seconds
                     self.counts.kept_seconds += time.perf_counter() - start
                     self.update_backoff = 0
                     ksp.setConvergedReason(self.direct.getConvergedReason())

@@ -130,13 +130,16 @@ def _error(x: PETSc.Vec, exact: PETSc.Vec) -> float:
     return value
 
 
-def test_low_rank_update_solves_as_a_direct_solve(monkeypatch):
+@pytest.mark.parametrize("dense_columns", [8, 0], ids=["dense", "sparse"])
+def test_low_rank_update_solves_as_a_direct_solve(monkeypatch, dense_columns):
     """A change in the rows and columns of three dofs (two diagonal shifts and a
     nonsymmetric off-diagonal pair): the kept factorisation is updated, not renewed, and
     the solution is the direct solve's. The update accepts a residual of UPDATE_RTOL |b|,
     so the relative error is below cond(A) UPDATE_RTOL; this Laplacian's cond is 4/(pi/n)^2
-    at most (1.6e4 at n = 200). The second change reuses the columns of the first."""
+    at most (1.6e4 at n = 200). The second change reuses the columns of the first. The
+    columns come from a dense solve with b, or from a sparse one (more than DENSE_COLUMNS)."""
     monkeypatch.setattr(linear, "UPDATE_MIN_DOFS", 0)
+    monkeypatch.setattr(linear, "DENSE_COLUMNS", dense_columns)
     comm = MPI.COMM_WORLD
     n = 200
     A = _laplacian(comm, n, {})

@@ -44,9 +44,11 @@ MAX_BACKOFF = 8
 # n^1.5: |S| is held below UPDATE_SPAN √n so that the first stays small beside the second.
 UPDATE_ENTRIES = 5e7
 UPDATE_SPAN = 2.0
-# Below this many dofs a factorisation costs about a millisecond, less than an update's
-# bookkeeping (measured: 1 ms against 3 ms on the frictional-base block, 700 dofs).
-UPDATE_MIN_DOFS = 10_000
+# Below this many dofs a factorisation costs about as much as an update's bookkeeping
+# (Hertz on Akantu's meshes, the load steps with updates against without, alternating: a
+# wash at 874 and 1538 dofs, 0.5 at 3350 and 9320; 1 ms against 3 ms on the frictional-base
+# block at 700 dofs).
+UPDATE_MIN_DOFS = 2_000
 # Hertz, 9.2e4 dofs, in re-solves: a numeric factorisation costs about 8; 64 new columns
 # cost 4 in MUMPS's sparse multiple right-hand-side solve (one rank), 8 in its dense one. A
 # solve that needs more new columns than this factorises instead (the load steps: 0.80 of

@@ -95,6 +95,7 @@ bench: setup
 	$(PY) benchmarks/newton_cost.py
 	$(PY) benchmarks/linear_solvers.py
 	$(PY) benchmarks/pareto_hertz.py
+	$(PY) benchmarks/pareto_hertz.py --scene hertz_block
 	$(PY) benchmarks/pareto_notched_bar.py
 	$(PY) benchmarks/pareto_mindlin.py
 	$(PY) benchmarks/pareto_brazilian.py

@@ -2,7 +2,11 @@
 
 The built-in ``hertz`` scene (an elastic cylinder on a rigid plane, plane strain) at four
 element sizes at the contact, for penalty (gamma 10, 100, 1000), Nitsche (theta = 1 and -1,
-gamma0 = 100; theta = 0 lies between them) and P2 penalty (on coarser meshes). Each point:
+gamma0 = 100; theta = 0 lies between them) and P2 penalty (on coarser meshes). With
+``--scene hertz_block`` the same cylinder on an elastic block of the same concrete (two-body
+contact through the mortar projection P; Hertz with E* = E / (2 (1 - nu^2))) at three sizes,
+for penalty (gamma 10, 100, 1000), Nitsche (theta = 1, -1) and penalty on the lumped mortar
+projection. Each point:
 the errors of the half-width ``a`` and the peak pressure ``p0`` (least-squares fit of the
 nodal pressures, ``contactdamage.post.hertz.fit``), the profile error ``max |p - p_H| / p0`` over
 ``x < 1.5 a``, against the wall time of the load steps (the forms compiled before, the mesh
@@ -14,9 +18,9 @@ With ``--peer-json`` (``benchmarks/results/peer_hertz.json`` of ``peer_hertz.py`
 the same session: ``make peers`` runs both) Akantu's points and ours on Akantu's meshes
 join the charts.
 
-Writes ``benchmarks/results/pareto_hertz.{csv,md,png}``; not a test.
+Writes ``benchmarks/results/pareto_<scene>.{csv,md,png}``; not a test.
 
-    python benchmarks/pareto_hertz.py [--quick] [--peer-json FILE]
+    python benchmarks/pareto_hertz.py [--scene hertz|hertz_block] [--quick] [--peer-json FILE]
 """
 
 import argparse
@@ -46,20 +50,36 @@ SIZES = (2.5e-4, 1.25e-4, 6.25e-5, 3.125e-5)  # element size at the contact (m);
 # P2 has 4 times the dofs of P1 on a mesh: it gets the coarser meshes.
 P2_SIZES = (5e-4, 2.5e-4, 1.25e-4)
 TARGETS = (1e-2, 1e-3, 3e-4)
+# The elastic block (a = 4.86 mm): two bodies meshed and a two-body coupling per Jacobian,
+# so three sizes (6.25e-5 m: 9.8e4 dofs); no P2 (the pairing's nodal quadrature is P1's).
+BLOCK_METHODS = {
+    **{name: METHODS[name] for name in ("penalty γ=10", "penalty γ=100", "penalty γ=1000",
+                                        "Nitsche θ=1", "Nitsche θ=-1")},
+    "penalty γ=100, lumped mortar": ['contact.0.method="penalty"', "contact.0.gamma=100",
+                                     'contact.0.projection="lumped_mortar"'],
+}
+BLOCK_SIZES = (2.5e-4, 1.25e-4, 6.25e-5)
+SURFACE = {"hertz": "cylinder on a rigid plane", "hertz_block": "cylinder on an elastic block"}
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--scene", choices=tuple(SURFACE), default="hertz",
+                    help="the rigid plane (hertz) or the elastic block (hertz_block)")
 parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
 parser.add_argument("--peer-json", type=Path, help="peer_hertz.py's peer_hertz.json")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
+if args.peer_json and args.scene != "hertz":
+    parser.error("--peer-json: Akantu's runs are on the rigid plane (--scene hertz)")
 logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
+if args.scene == "hertz_block":
+    METHODS, SIZES = BLOCK_METHODS, BLOCK_SIZES
 sizes = SIZES[:2] if args.quick else SIZES
 p2_sizes = P2_SIZES[:2] if args.quick else P2_SIZES
 
 
 def measure(overrides: list[str]) -> dict:
     """One run: its dofs, Newton iterations, solve time and Hertz errors."""
-    scene = load_scene("hertz", overrides + ["output.fields=false", "output.plots=false"])
+    scene = load_scene(args.scene, overrides + ["output.fields=false", "output.plots=false"])
     run = timed_steps(scene, comm)
     problem, result = run.problem, run.result
     a, p0 = hertz_study.closed_form(scene)
@@ -112,7 +132,8 @@ if comm.rank == 0:
     folder = Path(__file__).parent / "results"
     folder.mkdir(exist_ok=True)
     everything = rows + peers
-    write_csv(everything, folder / "pareto_hertz.csv")
+    stem = f"pareto_{args.scene}"
+    write_csv(everything, folder / f"{stem}.csv")
 
     fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
     measures = (("err_a", "|error of a|"), ("err_p0", "|error of p0|"),
@@ -133,15 +154,18 @@ if comm.rank == 0:
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
-    fig.suptitle("Hertz line contact (cylinder on a rigid plane, plane strain): accuracy "
+    coarsest = max(r["fine_size"] for r in rows)
+    a = hertz_study.closed_form(load_scene(args.scene))[0]
+    fig.suptitle(f"Hertz line contact ({SURFACE[args.scene]}, plane strain): accuracy "
                  "against time over refinement (element size at the contact "
-                 f"{max(sizes[0], p2_sizes[0]):.3g} → {sizes[-1]:.3g} m, a = 4.86 mm)")
-    fig.savefig(folder / "pareto_hertz.png", dpi=110)
+                 f"{coarsest:.3g} → {sizes[-1]:.3g} m, a = {1e3 * a:.2f} mm)")
+    fig.savefig(folder / f"{stem}.png", dpi=110)
 
-    lines = ["# Hertz: accuracy against solve time (Pareto)", "",
-             f"`benchmarks/pareto_hertz.py`, {comm.size} rank(s). Errors: the Hertz fit of the "
+    lines = [f"# Hertz ({SURFACE[args.scene]}): accuracy against solve time (Pareto)", "",
+             f"`benchmarks/pareto_hertz.py --scene {args.scene}`, {comm.size} rank(s). Errors: "
+             "the Hertz fit of the "
              "nodal pressures (a, p0) and the profile error over x < 1.5 a; time: the load "
-             "steps alone (forms compiled, mesh built). Chart: `pareto_hertz.png`.", "",
+             f"steps alone (forms compiled, mesh built). Chart: `{stem}.png`.", "",
              "| method | element size (m) | dofs | Newton | solve (s) | a error | p0 error | "
              "profile |", "|---|---|---|---|---|---|---|---|"]
     for r in everything:
@@ -150,5 +174,5 @@ if comm.rank == 0:
                      f"| {r['solve_s']:.2f} | {100 * r['err_a']:+.3f} % | "
                      f"{100 * r['err_p0']:+.3f} % | {r['profile']:.4f} |")
     lines += ["", *which_to_pick(rows, error, TARGETS, "a and p0 errors are both")]
-    (folder / "pareto_hertz.md").write_text("\n".join(lines) + "\n")
-    print(f"written {folder / 'pareto_hertz.md'}")
+    (folder / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"written {folder / f'{stem}.md'}")

@@ -67,6 +67,9 @@ CHANGE_TOLERANCE = 1e-14
 # share, set_atol) is replaced by a fresh factorisation: Woodbury loses digits where the
 # capacity matrix I + M F⁻¹ is ill-conditioned (a stiff penalty node leaving contact).
 UPDATE_RTOL = 1e-10
+# Before it gives way, an update that misses UPDATE_RTOL is refined this many times (x +=
+# J⁻¹ (b − J x) by the same update: a re-solve each).
+UPDATE_REFINEMENTS = 2
 
 
 def direct_options(kind: str) -> dict:
@@ -286,26 +289,44 @@ class LowRankUpdate:
         M = np.zeros((len(S), len(S)))
         M[np.searchsorted(S, rows), np.searchsorted(S, columns)] = diff
         M = self.comm.allreduce(M, op=MPI.SUM)
-        y_S = np.zeros(len(S))
-        y_S[mine] = y.array[at]
-        y_S = self.comm.allreduce(y_S, op=MPI.SUM)
-        try:
-            t = np.linalg.solve(np.eye(len(S)) + M @ W, M @ y_S) if len(S) else y_S
-        except np.linalg.LinAlgError:
-            y.destroy()
-            self.refusal = "inaccurate"
-            return None
-        weights = np.zeros(held)
-        weights[columns_of_S] = t
-        x.array[:] = y.array - Z @ weights
-        J.mult(x, y)
-        y.axpy(-1.0, b)
-        residual = y.norm()
+        capacity = np.eye(len(S)) + M @ W
+
+        def woodbury(y_local: np.ndarray) -> np.ndarray | None:
+            """J⁻¹ r on this rank's rows, from y = F⁻¹ r."""
+            y_S = np.zeros(len(S))
+            y_S[mine] = y_local[at]
+            y_S = self.comm.allreduce(y_S, op=MPI.SUM)
+            try:
+                t = np.linalg.solve(capacity, M @ y_S) if len(S) else y_S
+            except np.linalg.LinAlgError:
+                return None
+            weights = np.zeros(held)
+            weights[columns_of_S] = t
+            return y_local - Z @ weights
+
+        tolerance = max(UPDATE_RTOL * b.norm(), self.atol)
+        for refinement in range(UPDATE_REFINEMENTS + 1):
+            if refinement:  # iterative refinement: x += J⁻¹ (b - J x), one re-solve each
+                r = y.copy()
+                r.scale(-1.0)
+                self.direct.solve(r, y)
+                r.destroy()
+            solved = woodbury(y.array_r)
+            if solved is None:
+                break
+            if refinement:
+                x.array[:] += solved
+            else:
+                x.array[:] = solved
+            J.mult(x, y)
+            y.axpy(-1.0, b)
+            residual = y.norm()
+            if residual <= tolerance:  # not a NaN either
+                y.destroy()
+                return len(new)
         y.destroy()
-        if not residual <= max(UPDATE_RTOL * b.norm(), self.atol):  # NaN too
-            self.refusal = "inaccurate"
-            return None
-        return len(new)
+        self.refusal = "inaccurate"
+        return None
 
 
 class KeptFactorisation:

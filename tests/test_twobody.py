@@ -363,30 +363,6 @@ def test_builtin_scene_reports_the_interface_force(shared_tmp):
 # --- Hertz: a cylinder on an elastic block --------------------------------------------------------
 
 
-def slave_pressures(problem):
-    """Nodal contact pressures of the slave side: ``int p phi_i ds / int phi_i ds`` with the
-    contact's own nodal (GLL) quadrature, and the nodes' x; gathered on every rank."""
-    from dolfinx.fem.petsc import assemble_vector
-
-    tp = problem.pairing
-    tp.transfer(compat.petsc_vec(problem.u))
-    v = ufl.TestFunction(problem.V)
-    ds = tp.pairs[0].ds
-    vectors = []
-    for integrand in (tp.pairs[0].pressure, 1.0):
-        b = assemble_vector(fem.form(integrand * v[1] * ds))
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        vectors.append(b.array.reshape(-1, 2)[:, 1].copy())
-        b.destroy()
-    force, length = vectors
-    owned = problem.V.dofmap.index_map.size_local
-    x = problem.V.tabulate_dof_coordinates()[:owned, 0]
-    on = length > 0
-    comm = problem.comm
-    return (np.concatenate(comm.allgather(x[on])),
-            np.concatenate(comm.allgather(force[on] / length[on])))
-
-
 def test_hertz_cylinder_on_elastic_block():
     """The built-in hertz_block scene: the quarter disk (R = 0.1 m) on a 10 R x 10 R block of
     the same concrete, meshed apart, the arc paired with its vertical projection on the
@@ -399,6 +375,7 @@ def test_hertz_cylinder_on_elastic_block():
     and the p^2 edge are looser (0.1-0.2 %)."""
     from contactdamage.post import hertz
     from contactdamage.scene import load_scene
+    from contactdamage.studies import hertz as hertz_study
 
     s = load_scene("hertz_block", ["output.fields=false", "output.plots=false"])
     problem = DamageProblem(s, build_mesh(s.geometry, MPI.COMM_WORLD, gdim=2))
@@ -408,8 +385,9 @@ def test_hertz_cylinder_on_elastic_block():
     body, block = s.materials["cylinder"], s.materials["block"]
     P = 2 * R * q
     a, p0 = hertz.closed_form(P, R, body.E, body.nu, block.E, block.nu)
+    assert (a, p0) == hertz_study.closed_form(s)
     assert a / R < 0.05
-    x, p = slave_pressures(problem)
+    x, p = hertz_study.contact_pressures(problem)
     a_fit, p0_fit = hertz.fit(x, p)
     assert abs(a_fit / a - 1) < 0.01, a_fit / a - 1
     assert abs(p0_fit / p0 - 1) < 0.01, p0_fit / p0 - 1

@@ -22,7 +22,13 @@ import numpy as np
 
 from mpi4py import MPI
 
-from contactdamage import api
+from petsc4py import PETSc
+
+import ufl
+from dolfinx import fem
+from dolfinx.fem.petsc import assemble_vector
+
+from contactdamage import api, compat
 from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
 from contactdamage.post import hertz
@@ -64,18 +70,38 @@ def line_load(scene, load_factor: float = 1.0) -> float:
 
 
 def closed_form(scene, load_factor: float = 1.0) -> tuple[float, float]:
-    """Hertz's half-width a (m) and peak pressure p0 (Pa) of the scene at a load factor."""
-    body = scene.materials["cylinder"]
+    """Hertz's half-width a (m) and peak pressure p0 (Pa) of the scene at a load factor: on
+    a rigid plane, or on the elastic ``block`` of ``hertz_block``."""
+    body, block = scene.materials["cylinder"], scene.materials.get("block")
     return hertz.closed_form(line_load(scene, load_factor), scene.geometry.radius, body.E,
-                             body.nu)
+                             body.nu, *((block.E, block.nu) if block is not None else ()))
 
 
 def contact_pressures(problem) -> tuple[np.ndarray, np.ndarray]:
-    """The slave nodes' x and contact pressures, every rank's, on every rank (collective)."""
-    nodes = problem.contact.nodal()
+    """The slave nodes' x and contact pressures, every rank's, on every rank (collective).
+
+    On a rigid plane, the contact's nodal pressures; on another body (two-body contact),
+    ``int p phi_i ds / int phi_i ds`` with the pairing's own nodal (GLL) quadrature."""
     comm = problem.comm
-    return (np.concatenate(comm.allgather(nodes["x"][:, 0])),
-            np.concatenate(comm.allgather(nodes["pressure"])))
+    if problem.pairing is None:
+        nodes = problem.contact.nodal()
+        return (np.concatenate(comm.allgather(nodes["x"][:, 0])),
+                np.concatenate(comm.allgather(nodes["pressure"])))
+    pair = problem.pairing.pairs[0]
+    problem.pairing.transfer(compat.petsc_vec(problem.u))
+    v = ufl.TestFunction(problem.V)
+    vectors = []
+    for integrand in (pair.pressure, 1.0):
+        b = assemble_vector(fem.form(integrand * v[1] * pair.ds))
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        vectors.append(b.array.reshape(-1, 2)[:, 1].copy())
+        b.destroy()
+    force, length = vectors
+    owned = problem.V.dofmap.index_map.size_local
+    x = problem.V.tabulate_dof_coordinates()[:owned, 0]
+    on = length > 0
+    return (np.concatenate(comm.allgather(x[on])),
+            np.concatenate(comm.allgather(force[on] / length[on])))
 
 
 def measure(problem) -> dict:

@@ -176,9 +176,9 @@ class LowRankUpdate:
             return None
         return rows, columns[changed], diff[changed]
 
-    def _add_columns(self, dofs: np.ndarray, rhs: PETSc.Vec) -> np.ndarray:
+    def _add_columns(self, dofs: np.ndarray, rhs: PETSc.Vec, y: PETSc.Vec) -> None:
         """Z's columns for the global ``dofs`` (sorted, the same on every rank), solving
-        F z = e_j, and F⁻¹ ``rhs``, which it returns (this rank's rows).
+        F z = e_j, and ``y`` = F⁻¹ ``rhs``.
 
         With MUMPS, a few columns are solved for with ``rhs`` in one dense multiple
         right-hand-side solve, which reads the factor once for all; more than
@@ -193,7 +193,6 @@ class LowRankUpdate:
             grown[:, :held] = self.Z[:, :held]
             self.Z = grown
         columns = self.Z[:, held:held + k]  # a view, written below
-        y = np.empty(local)
         # Serial only: on 2 ranks PETSc 3.18's sparse MUMPS solve returned wrong columns
         # (the update's residual test refused them: tests/test_linear.py).
         sparse = k > DENSE_COLUMNS and self.comm.size == 1
@@ -221,15 +220,12 @@ class LowRankUpdate:
             self.direct.getPC().getFactorMatrix().matSolve(B, X)
             solved = X.getDenseArray()  # column-major, as Z
             columns[:] = solved[:, :k]
-            if not sparse:
-                y[:] = solved[:, -1]
+            if sparse:
+                self.direct.solve(rhs, y)
+            else:
+                y.array[:] = solved[:, -1]
             B.destroy()
             X.destroy()
-            if sparse:
-                z = rhs.duplicate()
-                self.direct.solve(rhs, z)
-                y[:] = z.array_r
-                z.destroy()
         except PETSc.Error:  # a factorisation without multiple right-hand sides
             e, z = rhs.duplicate(), rhs.duplicate()
             for j, dof in enumerate(dofs):
@@ -238,12 +234,10 @@ class LowRankUpdate:
                     e.array[dof - start] = 1.0
                 self.direct.solve(e, z)
                 columns[:, j] = z.array_r
-            self.direct.solve(rhs, z)
-            y[:] = z.array_r
+            self.direct.solve(rhs, y)
             e.destroy()
             z.destroy()
         self.dofs = np.concatenate([self.dofs, dofs])
-        return y
 
     def solve(self, J: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> int | None:
         """x = J⁻¹ b by the update (collective). Returns the number of new columns it
@@ -270,8 +264,7 @@ class LowRankUpdate:
             return None
         y = b.duplicate()
         if len(new):
-            y.array[:] = self._add_columns(new, b)
-            self.resolve_seconds = 0.0  # no re-solve of its own
+            self._add_columns(new, b, y)  # y with the columns: no re-solve of its own
         else:
             start = time.perf_counter()
             self.direct.solve(b, y)

@@ -6,8 +6,9 @@ master facets of another body through a sparse operator ``P`` from the master do
 slave dofs (a PETSc AIJ matrix on the global dof numbering: rows are the slave dofs, owned
 with them, columns the master dofs, wherever they live; every other row is empty). With
 ``u_m = P u`` held as a coefficient and ``d0 = X - P X`` the initial offset of the slave
-nodes from their master points (``X`` the nodal coordinates; below ``SNAP h = 1e-8 h`` it
-is rounding of coincident nodes, which gmsh places ~1e-11 apart, and is snapped to 0), the
+nodes from their master points (``X`` the nodal coordinates; only its normal part is kept,
+and below ``SNAP h = 1e-8 h`` that is rounding of coincident nodes, which gmsh places ~1e-11
+apart, and is snapped to 0), the
 slave side's contact residual is an ordinary UFL facet form
 
     r(u, u_m; v) = - int k <-g>_+ (nu . v) t ds_slave,   g = (d0 + u - u_m) . nu,
@@ -250,19 +251,9 @@ class TwoBodyContact(contact.FacetTerms):
         self.bs = V.dofmap.index_map_bs
         self.P = self._operator()
         self.u_m = fem.Function(V, name="master_displacement")  # u_m = P u
-        # The initial offset X - P X of the slave nodes from their master points, with the
-        # rounding of coincident nodes snapped to 0: a closed gap must count as active.
         self.offset = fem.Function(V, name="initial_offset")
-        X = fem.Function(V)
-        X.interpolate(lambda x: x[: msh.geometry.dim])
-        x_vec, d_vec = compat.petsc_vec(X), compat.petsc_vec(self.offset)
-        self.P.mult(x_vec, d_vec)
-        d_vec.aypx(-1.0, x_vec)
-        with d_vec.localForm() as d_local:
-            d_local.array[np.abs(d_local.array) < SNAP * self.h] = 0.0
+        self._initial_offset()
         self._slave_rows = self.P.getRowSum()  # 1 on the slave rows (P reproduces constants)
-        d_vec.pointwiseMult(d_vec, self._slave_rows)  # zero off the slave rows
-        compat.scatter_forward(self.offset)
         self._nodal = None
         self._forms()
         self._bc_rows = self._dirichlet_rows()
@@ -274,6 +265,33 @@ class TwoBodyContact(contact.FacetTerms):
         self._r = fem_petsc.create_vector(self.residual_form)
         self._tmp = self._r.duplicate()
         self._check_initial_overlap()
+
+    def _initial_offset(self) -> None:
+        """``offset = d0 nu``: the normal part of ``X - P X`` at the slave nodes, 0 elsewhere.
+
+        Only the normal part enters the gap. The tangential part is not zero where P does
+        not reproduce linear fields (the lumped mortar at the ends of an interface), and
+        through a normal that is axis-aligned only to rounding it would add ~1e-22 m to the
+        gap of a node that touches: that node would start inactive and a body held by the
+        contact alone would float in the first Jacobian. ``|d0| < SNAP h`` is rounding of
+        coincident nodes and is snapped to 0: a closed gap counts as active.
+        """
+        X = fem.Function(self.problem.V)
+        X.interpolate(lambda x: x[: self.gdim])
+        x_vec, d_vec = compat.petsc_vec(X), compat.petsc_vec(self.offset)
+        self.P.mult(x_vec, d_vec)
+        d_vec.aypx(-1.0, x_vec)
+        start, end = self.problem.V.dofmap.index_map.local_range
+        with d_vec.localForm() as d_local:
+            d = d_local.array[: (end - start) * self.bs].reshape(-1, self.bs)
+            normal_part = np.zeros_like(d)
+            for (snodes, _, _), normal in zip(self.projections, self.normals, strict=True):
+                owned = snodes[(snodes >= start) & (snodes < end)] - start
+                d0 = d[owned] @ normal
+                d0[np.abs(d0) < SNAP * self.h] = 0.0
+                normal_part[owned] = d0[:, None] * normal
+            d[:] = normal_part
+        compat.scatter_forward(self.offset)
 
     # --- P ----------------------------------------------------------------------------------
 

@@ -111,6 +111,7 @@ class NewtonTest:
     def __init__(self, dtol: float):
         self.dtol = dtol
         self.atol = 0.0
+        self.rtol = 0.0
         self.loose = np.inf
         self.residuals: list[float] = []
 
@@ -125,6 +126,7 @@ class NewtonTest:
         rtol, atol, _, max_it = snes.getTolerances()
         if it == 0:
             self.residuals = []
+            self.rtol = rtol
         self.residuals.append(fnorm)
         f0 = self.residuals[0]
         if not math.isfinite(fnorm):
@@ -161,14 +163,17 @@ class NewtonTest:
         if not r:
             return f"Newton stopped before its first residual ({what})"
         tail = r[-4:]
+        # What would have passed: the absolute tolerance or the relative one, whichever is
+        # larger (at the first step the internal forces, and so atol's scale, are zero).
+        tolerance = max(self.atol, self.rtol * r[0])
         if len(r) >= 5 and max(tail) <= 1.5 * min(tail):
-            how = (f"the residual stagnated at {tail[-1]:.2e} N (tolerance {self.atol:.2e} N; "
+            how = (f"the residual stagnated at {tail[-1]:.2e} N (tolerance {tolerance:.2e} N; "
                    "a Jacobian that does not match the residual, or a cycling active set)")
         elif len(r) >= 2 and r[-1] > r[0]:
             how = f"the residual grew from {r[0]:.2e} to {r[-1]:.2e} N"
         else:
             how = (f"the residual fell from {r[0]:.2e} to {r[-1]:.2e} N, short of "
-                   f"{self.atol:.2e} N")
+                   f"{tolerance:.2e} N")
         return f"Newton failed after {iterations} iterations: {what}; {how}"
 
 

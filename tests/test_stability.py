@@ -62,6 +62,15 @@ def test_newton_failure_is_described_in_words():
     assert "grew from" in _test_with([1.0, 5.0, 1e3]).describe(-9, 2)
 
 
+def test_a_failure_quotes_the_tolerance_that_would_have_passed():
+    # At a run's first step the internal forces are 0, so atol is PETSc's floor and the
+    # relative test (rtol |F_0|) is the one that decides: the message quotes that one.
+    test = solvers.NewtonTest(dtol=0.0)
+    test.set_scale(_Tolerances, 0.0)
+    test.residuals, test.rtol = [3.9e7, 3.8e7, 3.9e7, 3.8e7, 3.9e7], 1e-9
+    assert "tolerance 3.90e-02 N" in test.describe(-5, 25)
+
+
 def test_stalled_damage_loop_is_detected():
     w = solvers.STALL_WINDOW
     slow = types.SimpleNamespace(changes=list(1e-2 * 0.97 ** np.arange(2 * w)))

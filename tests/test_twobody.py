@@ -407,6 +407,33 @@ def test_curved_master_is_refused():
     assert str(err.value).startswith("contact[0]: the master group must be straight")
 
 
+@pytest.mark.parametrize("projection", ["mortar", "lumped_mortar", "nodal"])
+def test_the_touching_node_starts_active(projection):
+    """The cylinder touches the block at x = 0 only, and nothing else holds it vertically.
+    Its gap there must start exactly at 0 (active), or the first Jacobian lets the cylinder
+    float (the lumped mortar at 9.8e4 dofs failed every cut of its first step: its
+    tangential offset, which P does not reduce to 0 at the interface's end, entered the gap
+    as 5e-22 m through a normal that was vertical to rounding)."""
+    from contactdamage.scene import load_scene
+
+    s = load_scene("hertz_block", ["geometry.fine_size=5e-4", "geometry.mesh_size=0.02",
+                                   "geometry.coarse_size=0.2",
+                                   f'contact.0.projection="{projection}"'])
+    problem = DamageProblem(s, build_mesh(s.geometry, MPI.COMM_WORLD, gdim=2))
+    nodes = problem.pairing.nodal()
+    touching = np.flatnonzero(np.abs(nodes["x"][:, 0]) < 1e-12)
+    comm = problem.comm
+    assert comm.allreduce(len(touching), op=MPI.SUM) == 1
+    assert np.all(nodes["gap"][touching] == 0.0)
+    assert comm.allreduce(float(np.min(nodes["gap"], initial=np.inf)), op=MPI.MIN) == 0.0
+    # Only the offset's normal part is kept: the gap is all it enters.
+    normal = problem.pairing.normals[0]
+    offset = problem.pairing.offset.x.array.reshape(-1, 2)
+    tangential = offset @ np.array([normal[1], -normal[0]])
+    assert np.all(np.abs(tangential) <= 1e-15 * np.abs(offset).max())
+    problem.destroy()
+
+
 def test_curved_slave_jacobian_matches_finite_differences():
     """The coupled Jacobian with a curved slave (the arc on the block, coarse mesh) against
     central differences, the cylinder pushed 0.1 mm into the block (about 9 arc nodes in

@@ -403,8 +403,13 @@ class LoadPath:
                  f"control from here, {self.dtau:.4g} J/m a step")
         return True
 
-    def accept(self, iterations: int, snes_its: int) -> float:
-        """Move on past the converged, committed step; returns its size for :class:`Progress`."""
+    def accept(self, iterations: int, snes_its: int, stored: float) -> float:
+        """Move on past the converged, committed step; returns its size for :class:`Progress`.
+
+        Args:
+            iterations, snes_its: The step's staggered and SNES iterations.
+            stored: The energy stored at the step's start (the cap of a dissipation step).
+        """
         s = self.problem.scene.solver
         self.step += 1
         self.lam_increment = self.target - self.lam
@@ -418,7 +423,14 @@ class LoadPath:
             # Loading again, with little damage: the load factor takes over again.
             self.rising = self.rising + 1 if self.lam_increment >= 0.5 * self.nominal else 0
             if snes_its <= s.growth_iterations:
-                self.dtau = min(2 * self.dtau, self.dtau_nominal)  # grows back after cuts only
+                if self.dtau >= self.dtau_nominal:
+                    # A full step that converged easily: the nominal step grows, up to
+                    # ARC_FRACTION of the stored energy (where a jump hands over). One set
+                    # small where a load step failed would otherwise stay small along the
+                    # whole softening branch: 900 steps of 0.1 % on a crushing cylinder.
+                    self.dtau_nominal = max(self.dtau_nominal,
+                                            min(2 * self.dtau_nominal, ARC_FRACTION * stored))
+                self.dtau = min(2 * self.dtau, self.dtau_nominal)  # back after cuts
             if self.rising >= 2:
                 self.dtau, self.dlam = 0.0, min(self.nominal, self.lam_increment)
         else:
@@ -518,7 +530,7 @@ class ControlPath:
     def jumped(self, stored: float) -> bool:
         return False
 
-    def accept(self, iterations: int, snes_its: int) -> float:
+    def accept(self, iterations: int, snes_its: int, stored: float) -> float:
         self.controlled.start_step()
         self.step += 1
         self.c_increment, self.c = self.c_target - self.c, self.c_target
@@ -650,7 +662,7 @@ class Stepper:
                 self.u.copy(self.increment)
                 self.increment.axpy(-1.0, self.u_prev)
                 self.u.copy(self.u_prev)
-                self.progress.add(path.accept(iterations, snes_its))
+                self.progress.add(path.accept(iterations, snes_its, self.balance.stored))
                 record = self._record(iterations, snes_its, time.perf_counter() - start)
                 self.history.append(record)
                 self.log(path.line(record))

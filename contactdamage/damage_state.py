@@ -103,6 +103,8 @@ class DamageState:
         if self.tangents == "driven":
             self.H, self.N = np.zeros(len(eps)), np.zeros_like(eps)
         for b in self.bodies:
+            if b.params.never_damages:
+                continue  # D = 0 and no tangent: the trial is the committed state
             committed, e = self.committed.take(b.points), eps[b.points]
             self.trial.put(b.points, mazars.update(self._strains3[b.name], committed, b.params,
                                                    eps_driving=driving[b.points]))

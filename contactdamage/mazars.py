@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import numpy as np
 
@@ -88,6 +89,9 @@ class MazarsParameters:
     B_c: float
     beta: float = 1.0
     D_max: float = 0.9999
+    # A material that never damages (scene.ElasticParameters): its points keep D = 0 and
+    # get no update (not even from the absurd strains of a diverging Newton iterate).
+    never_damages: ClassVar[bool] = False
 
     def __post_init__(self) -> None:
         for f in fields(self):

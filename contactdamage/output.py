@@ -41,15 +41,17 @@ def point_fields(problem: DamageProblem) -> dict[str, np.ndarray]:
     eps = problem.strains_at_points()
     n = eps.shape[0]
     sigma = np.zeros((n, 3, 3))
+    eps_eq = np.zeros(n)  # of the current u (an elastic body's is never measured)
     history = problem.state.committed
     for b in problem.bodies:
         eps3 = mazars.full_strain(eps[b.points], b.params.nu, problem.hypothesis)
         sigma[b.points] = mazars.stress(eps3, history.D[b.points], b.params)
+        eps_eq[b.points] = mazars.equivalent_strain(eps3)
     principal = np.linalg.eigvalsh(sigma)[:, ::-1]
     dev = sigma - np.trace(sigma, axis1=1, axis2=2)[:, None, None] * np.eye(3) / 3
     fields = {
         "D": history.D, "D_t": history.D_t, "D_c": history.D_c,
-        "equivalent_strain": problem.state.eps_eq,
+        "equivalent_strain": eps_eq,
         "sigma_xx": sigma[:, 0, 0], "sigma_yy": sigma[:, 1, 1], "sigma_xy": sigma[:, 0, 1],
         "sigma_zz": sigma[:, 2, 2],
         "sigma_1": principal[:, 0], "sigma_2": principal[:, 1], "sigma_3": principal[:, 2],

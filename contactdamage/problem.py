@@ -154,6 +154,7 @@ class DamageProblem:
         self.ds = ufl.Measure("ds", domain=msh, subdomain_data=mesh_data.facet_tags)
 
         self.bodies = self._locate_bodies()
+        self.elastic = all(b.params.never_damages for b in self.bodies)
         num_points = compat.num_cells_with_ghosts(msh) * self.nq
         # The owned cells come first: their points are the first num_owned_points.
         self.num_owned_points = msh.topology.index_map(msh.topology.dim).size_local * self.nq
@@ -479,6 +480,8 @@ class DamageProblem:
         Returns:
             The largest change of D at any point since the previous trial (all ranks).
         """
+        if self.elastic:  # no body can damage: D stays 0 (no strains to evaluate)
+            return 0.0
         st = self.state
         st.measure(self.strains_at_points())
         change = st.update(self.driving_strain())

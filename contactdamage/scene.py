@@ -20,7 +20,7 @@ import warnings
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from contactdamage import mazars
 
@@ -502,9 +502,11 @@ class ElasticParameters(mazars.MazarsParameters):
     """A body that never damages (``elastic = true``): only ``E`` and ``nu`` matter.
 
     It is a Mazars material whose threshold ``kappa0`` is out of reach of any small strain,
-    so the damage code runs unchanged and returns ``D = 0`` everywhere; verification
-    scenes (Hertz contact) use it.
+    so the damage code returns ``D = 0`` everywhere (and skips its points:
+    ``never_damages``); verification scenes (Hertz contact) use it.
     """
+
+    never_damages: ClassVar[bool] = True
 
     @classmethod
     def of(cls, E: float, nu: float) -> ElasticParameters:

@@ -97,3 +97,25 @@ def test_driven_tangents_of_the_monolithic_newton():
             eps[b.points], 0.2, "plane_strain"))
     with pytest.raises(ValueError, match="tangents must be one of"):
         DamageState(bodies, 6, "plane_strain", tangents="secant")
+
+
+def test_an_elastic_body_never_damages_and_its_neighbour_still_does():
+    """``elastic = true`` (scene.ElasticParameters): its points keep D = 0, kappa0 and no
+    tangent, even under the absurd strains of a diverging Newton iterate (1e12 here, past
+    its threshold of 1e10), and get no update; the concrete body beside it damages as the
+    point law says."""
+    from contactdamage.scene import ElasticParameters
+
+    elastic = ElasticParameters.of(30e9, 0.2)
+    bodies = [SimpleNamespace(name="a", params=CONCRETE, points=np.array([0, 2, 4])),
+              SimpleNamespace(name="b", params=elastic, points=np.array([1, 3, 5]))]
+    state = DamageState(bodies, 6, "plane_strain", tangents="local")
+    eps = _strains(3e-4)
+    eps[[1, 3, 5]] *= 1e16
+    state.measure(eps)
+    state.update()
+    assert not state.trial.D[[1, 3, 5]].any() and not state.G[[1, 3, 5]].any()
+    assert np.array_equal(state.trial.kappa[[1, 3, 5]], [elastic.kappa0] * 3)
+    eps3 = mazars.full_strain(eps[[0, 2, 4]], 0.2, "plane_strain")
+    expected = mazars.update(eps3, mazars.MazarsState.initial(3, CONCRETE), CONCRETE)
+    assert np.array_equal(state.trial.D[[0, 2, 4]], expected.D) and expected.D.max() > 0.1

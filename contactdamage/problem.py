@@ -194,6 +194,7 @@ class DamageProblem:
         # The loading's share of its value: the load factor, or held at 1 past loading.ramp_to.
         self.load_scale = fem.Constant(msh, PETSc.ScalarType(0.0))
         self.bcs, self.loaded_dofs = self._supports_and_load()
+        self._dirichlet_gap: PETSc.Vec | None = None  # scratch of _off_dirichlet
         self.control_dofs = None
         if scene.control is not None and scene.control.kind == "opening":
             self.control_dofs = self._control_dofs()
@@ -537,6 +538,8 @@ class DamageProblem:
         if self.pairing is not None:
             self.pairing.destroy()
         self.cell_jacobian.destroy()
+        if self._dirichlet_gap is not None:
+            self._dirichlet_gap.destroy()
 
     def commit_history(self) -> None:
         """Accept the trial state as the history of the converged step."""
@@ -706,11 +709,28 @@ class DamageProblem:
         with b.localForm() as b_local:
             b_local.set(0.0)
         fem_petsc.assemble_vector(b, self.residual_form)
-        compat.apply_lifting(b, [self.jacobian_form], [self.bcs], [x], -1.0)
+        if self._off_dirichlet(x, b):
+            compat.apply_lifting(b, [self.jacobian_form], [self.bcs], [x], -1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         if self.pairing is not None:
             self.pairing.add_residual(b)
         compat.set_bc(b, self.bcs, x, -1.0)
+
+    def _off_dirichlet(self, x: PETSc.Vec, like: PETSc.Vec) -> bool:
+        """Whether ``x`` differs from the Dirichlet values anywhere (collective). Where it
+        does not, the lifting ``A (g - x)`` is exactly zero and is not assembled: it would
+        assemble the Jacobian form over every cell (its coefficients packed) at each
+        residual, and most Newton iterates meet the conditions exactly (every one after a
+        step's first, and all of them under homogeneous conditions)."""
+        if not self.bcs:
+            return False
+        if self._dirichlet_gap is None:
+            self._dirichlet_gap = like.duplicate()
+        gap = self._dirichlet_gap
+        with gap.localForm() as local:
+            local.set(0.0)
+        compat.set_bc(gap, self.bcs, x, 1.0)  # g - x on the owned Dirichlet dofs
+        return gap.norm(PETSc.NormType.NORM_INFINITY) > 0.0
 
     def assemble_jacobian(self, A: PETSc.Mat) -> None:
         """The Jacobian at the state last given to :meth:`assemble_residual` into ``A``

@@ -333,3 +333,46 @@ def test_the_kept_cell_jacobian_follows_the_damage(scene_name, overrides):
     assert difference() < 1e-14
     assert kept.assemblies == first + 2  # nothing changed: kept
     problem.destroy()
+
+
+def test_the_residual_lifts_the_dirichlet_values_only_where_they_are_not_met():
+    """The residual's lifting ``A (g - x)`` is skipped where x meets the Dirichlet values
+    (it is exactly zero there); where it does not, it is assembled. Checked against the
+    residual assembled the way it was before: the whole lifting, always."""
+    from petsc4py import PETSc
+
+    import dolfinx.fem.petsc as fem_petsc
+
+    from contactdamage import compat
+
+    scene = load_scene("block_tension", ["geometry.mesh_size=0.25"])  # displacement loading
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    problem.set_load(0.5)
+    b = problem.create_residual()
+    x = compat.petsc_vec(problem.u).copy()
+    rng = np.random.default_rng(7 + MPI.COMM_WORLD.rank)
+    x.array[:] = 1e-5 * rng.standard_normal(len(x.array))
+    x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def always_lifted(x):
+        ref = b.duplicate()
+        ref.set(0.0)
+        problem.assemble_residual(x, ref)  # x becomes u: the same state for both
+        with ref.localForm() as local:
+            local.set(0.0)
+        fem_petsc.assemble_vector(ref, problem.residual_form)
+        compat.apply_lifting(ref, [problem.jacobian_form], [problem.bcs], [x], -1.0)
+        ref.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        compat.set_bc(ref, problem.bcs, x, -1.0)
+        return ref
+
+    for meets in (False, True):
+        if meets:  # x takes the Dirichlet values
+            compat.set_bc(x, problem.bcs)
+            x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        assert problem._off_dirichlet(x, b) is not meets
+        problem.assemble_residual(x, b)
+        ref = always_lifted(x)
+        ref.axpy(-1.0, b)
+        assert ref.norm() == 0.0  # bit for bit, lifted or skipped
+    problem.destroy()

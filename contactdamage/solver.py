@@ -1091,6 +1091,8 @@ def staggered_step(problem: DamageProblem,
         StepFailure: SNES diverged or the loop hit its iteration limit.
     """
     s = problem.scene.solver
+    if problem.elastic:  # no damage to settle: the displacement solve is the step
+        return 1, solver.solve()
     if problem.newton:
         iterations, snes_total = 1, solver.solve()
     else:

@@ -93,6 +93,7 @@ bench: setup
 	$(PY) benchmarks/output_cost.py
 	$(PY) benchmarks/blas.py
 	$(PY) benchmarks/newton_cost.py
+	$(PY) benchmarks/glue.py
 	$(PY) benchmarks/linear_solvers.py
 	$(PY) benchmarks/pareto_hertz.py
 	$(PY) benchmarks/pareto_hertz.py --scene hertz_block

@@ -16,6 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from large_cases import CASES  # benchmarks/large_cases.py: the scenes at 1e5 dofs
 from solve_counts import contexts  # benchmarks/solve_counts.py: the solves' counts
 
 from mpi4py import MPI
@@ -31,22 +32,6 @@ parser.add_argument("--rounds", type=int, default=1)
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 
-# About 1e5 dofs each (1e4 with --quick). The frictional block runs the staggered loop, so
-# that its Jacobians change by the damage between solves, to well below its peak (the local
-# model localises on the fine mesh nearer the peak, and its steps are cut).
-CASES = {
-    "hertz (Nitsche, elastic)": ("hertz", ["geometry.fine_size=4.5e-5"],
-                                 ["geometry.fine_size=1.25e-4"]),
-    "eccentric blocks (gradient, two-body)": (
-        "eccentric_blocks", ['model.regularisation="gradient"', "geometry.mesh_size=0.005"],
-        ['model.regularisation="gradient"', "geometry.mesh_size=0.0125"]),
-    "frictional block (local, staggered)": (
-        "block_compression_friction",
-        ['solver.scheme="staggered"', "loading.value=-0.8e-3", "loading.steps=8",
-         "solver.energy_tolerance=0.0", "geometry.mesh_size=0.0045"],
-        ['solver.scheme="staggered"', "loading.value=-0.8e-3", "loading.steps=8",
-         "solver.energy_tolerance=0.0", "geometry.mesh_size=0.015"]),
-}
 # solver.refactor_iterations and solver.kept_rank of the modes (the scenes' default: direct).
 MODES = {"direct": (0, 0), "kept": (4, 0), "update": (0, 500)}
 

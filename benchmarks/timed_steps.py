@@ -5,6 +5,7 @@ against time: the mesh is built and the forms compiled before the clock starts.
     run = timed_steps(scene, comm); ...; run.problem.destroy()
 """
 
+import cProfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,14 +30,19 @@ class TimedSteps:
 
 
 def timed_steps(scene: Scene, comm: MPI.Comm,
-                on_step: Callable[[DamageProblem, StepRecord], None] | None = None
-                ) -> TimedSteps:
+                on_step: Callable[[DamageProblem, StepRecord], None] | None = None,
+                profile: cProfile.Profile | None = None) -> TimedSteps:
     """Build ``scene``'s problem, then run its load steps on the clock (no progress lines;
-    ``on_step`` sees the problem after each converged step)."""
+    ``on_step`` sees the problem after each converged step; ``profile`` records the load
+    steps alone)."""
     problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
     comm.barrier()
     start, cpu = time.perf_counter(), time.process_time()
+    if profile is not None:
+        profile.enable()
     result = run_steps(problem, (lambda record: None) if on_step is None else
                        (lambda record: on_step(problem, record)), log=lambda line: None)
+    if profile is not None:
+        profile.disable()
     wall = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
     return TimedSteps(problem, result, wall, time.process_time() - cpu)

@@ -142,6 +142,7 @@ class LowRankUpdate:
         self.first_row = 0
         self.dofs = np.empty(0, dtype=np.int64)  # the global dofs of Z's columns, in order
         self.Z = np.empty((0, 0))  # F⁻¹ e_j on this rank's rows; spare columns beyond dofs
+        self._rhs = np.empty((0, 0))  # the dense solve's right-hand sides [E b]
 
     def factorised(self, F: PETSc.Mat) -> None:
         """Start again from F, whose factorisation was just made."""
@@ -155,7 +156,13 @@ class LowRankUpdate:
         self.factor = F.getValuesCSR()  # a copy: F's values are assembled over
         self.scale = F.norm(PETSc.NormType.NORM_INFINITY)  # at least its largest entry
         self.first_row = F.getOwnershipRange()[0]
-        self.Z = np.empty((len(self.factor[0]) - 1, 16), order="F")  # columns contiguous
+        # Z at the width of one change (|S| <= rank_limit, and the dense solve's y in a spare
+        # column): np.empty only reserves it, and a page is touched when a column is first
+        # written. Kept for the next F of the same size, whose columns overwrite the last's.
+        shape = (len(self.factor[0]) - 1, self.rank_limit + 1)
+        if self.Z.shape != shape:
+            self.Z = np.empty(shape, order="F")  # columns contiguous
+            self._rhs = np.empty((shape[0], DENSE_COLUMNS + 1), order="F")
 
     def _change(self, J: PETSc.Mat) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """J − F on this rank's rows, as global rows, columns and values (None: J has
@@ -167,14 +174,18 @@ class LowRankUpdate:
         same = np.array_equal(offsets, f_offsets) and np.array_equal(columns, f_columns)
         if not self.comm.allreduce(same, op=MPI.LAND):
             return None
-        diff = values - f_values
-        changed = np.flatnonzero(np.abs(diff) > CHANGE_TOLERANCE * self.scale)
+        # One pass over the values (the unchanged ones are equal to the bit), then the
+        # tolerance on the few that differ.
+        changed = np.flatnonzero(values != f_values)
+        diff = values[changed] - f_values[changed]
+        kept = np.abs(diff) > CHANGE_TOLERANCE * self.scale
+        changed, diff = changed[kept], diff[kept]
         rows = self.first_row + np.searchsorted(offsets, changed, side="right") - 1
         # the rows come sorted: count them before any sort (a damage sweep changes most)
         count = int(np.count_nonzero(np.diff(rows))) + 1 if len(rows) else 0
         if self.comm.allreduce(count, op=MPI.SUM) > self.rank_limit:
             return None
-        return rows, columns[changed], diff[changed]
+        return rows, columns[changed], diff
 
     def _add_columns(self, dofs: np.ndarray, rhs: PETSc.Vec, y: PETSc.Vec) -> None:
         """Z's columns for the global ``dofs`` (sorted, the same on every rank), solving
@@ -188,15 +199,16 @@ class LowRankUpdate:
         start = self.first_row
         owned = np.flatnonzero((dofs >= start) & (dofs < start + local))
         held, k = len(self.dofs), len(dofs)
-        if held + k > self.Z.shape[1]:  # appended, not sorted in: Z is n x |S|
-            grown = np.empty((len(self.Z), max(2 * self.Z.shape[1], held + k)), order="F")
-            grown[:, :held] = self.Z[:, :held]
-            self.Z = grown
-        columns = self.Z[:, held:held + k]  # a view, written below
         # Serial only: on 2 ranks PETSc 3.18's sparse MUMPS solve returned wrong columns
         # (the update's residual test refused them: tests/test_linear.py).
         sparse = k > DENSE_COLUMNS and self.comm.size == 1
-        width = k + (0 if sparse else 1)
+        width = k + (0 if sparse else 1)  # the dense solve's last column: y, in a spare one
+        if held + width > self.Z.shape[1]:  # the union of the changes outgrew one change
+            grown = np.empty((len(self.Z), max(2 * self.Z.shape[1], held + width)),
+                             order="F")
+            grown[:, :held] = self.Z[:, :held]
+            self.Z = grown
+        columns = self.Z[:, held:held + k]  # a view, written below
         try:
             if sparse:  # E as the transpose of an AIJ matrix, which MUMPS reads as sparse
                 Et = PETSc.Mat().createAIJ(((None, k), (local, size)), nnz=(1, 1),
@@ -207,23 +219,23 @@ class LowRankUpdate:
                 Et.assemble()
                 B = PETSc.Mat().createTranspose(Et)
                 Et.destroy()  # B holds its own reference
-            else:
-                B = PETSc.Mat().createDense(((local, size), (None, width)), comm=self.comm)
-                B.setUp()
-                dense = B.getDenseArray()
+            else:  # [E b] in a buffer kept for it (no fresh memory to touch at each batch)
+                if self._rhs.shape[1] < width:  # (more than DENSE_COLUMNS: on 2 ranks)
+                    self._rhs = np.empty((local, width), order="F")
+                dense = self._rhs[:, :width]
+                dense[:] = 0.0
                 dense[dofs[owned] - start, owned] = 1.0
                 dense[:, -1] = rhs.array_r
-                B.assemble()
-            X = PETSc.Mat().createDense(((local, size), (None, width)), comm=self.comm)
-            X.setUp()
-            X.assemble()
+                B = PETSc.Mat().createDense(((local, size), (None, width)), array=dense,
+                                            comm=self.comm)
+            # X is Z's own next columns: MUMPS writes the solution where it is kept.
+            X = PETSc.Mat().createDense(((local, size), (None, width)),
+                                        array=self.Z[:, held:held + width], comm=self.comm)
             self.direct.getPC().getFactorMatrix().matSolve(B, X)
-            solved = X.getDenseArray()  # column-major, as Z
-            columns[:] = solved[:, :k]
             if sparse:
                 self.direct.solve(rhs, y)
             else:
-                y.array[:] = solved[:, -1]
+                y.array[:] = self.Z[:, held + k]
             B.destroy()
             X.destroy()
         except PETSc.Error:  # a factorisation without multiple right-hand sides

@@ -260,7 +260,9 @@ class LoadPath:
         self.log = log
         self.solver = (MonolithicSolver(problem) if problem.monolithic
                        else DisplacementSolver(problem))
-        self.fixed_point = None if problem.newton else DamageFixedPoint(problem, self.solver)
+        # No damage to settle (Newton solves it with u; an elastic body has none).
+        self.fixed_point = (None if problem.newton or problem.elastic
+                            else DamageFixedPoint(problem, self.solver))
         self.arc = (DissipationControl(problem, self.solver) if problem.dissipation_control
                     else None)
         self.end_reason = "reached load factor 1"

@@ -162,7 +162,6 @@ class LowRankUpdate:
         shape = (len(self.factor[0]) - 1, self.rank_limit + 1)
         if self.Z.shape != shape:
             self.Z = np.empty(shape, order="F")  # columns contiguous
-            self._rhs = np.empty((shape[0], DENSE_COLUMNS + 1), order="F")
 
     def _change(self, J: PETSc.Mat) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """J − F on this rank's rows, as global rows, columns and values (None: J has
@@ -220,8 +219,8 @@ class LowRankUpdate:
                 B = PETSc.Mat().createTranspose(Et)
                 Et.destroy()  # B holds its own reference
             else:  # [E b] in a buffer kept for it (no fresh memory to touch at each batch)
-                if self._rhs.shape[1] < width:  # (more than DENSE_COLUMNS: on 2 ranks)
-                    self._rhs = np.empty((local, width), order="F")
+                if len(self._rhs) != local or self._rhs.shape[1] < width:  # (wider: 2 ranks)
+                    self._rhs = np.empty((local, max(width, DENSE_COLUMNS + 1)), order="F")
                 dense = self._rhs[:, :width]
                 dense[:] = 0.0
                 dense[dofs[owned] - start, owned] = 1.0

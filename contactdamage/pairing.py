@@ -253,7 +253,6 @@ class TwoBodyContact(contact.FacetTerms):
         self.u_m = fem.Function(V, name="master_displacement")  # u_m = P u
         self.offset = fem.Function(V, name="initial_offset")
         self._initial_offset()
-        self._slave_rows = self.P.getRowSum()  # 1 on the slave rows (P reproduces constants)
         self._nodal = None
         self._forms()
         self._bc_rows = self._dirichlet_rows()

@@ -22,12 +22,6 @@ import numpy as np
 
 from mpi4py import MPI
 
-from petsc4py import PETSc
-
-import ufl
-from dolfinx import fem
-from dolfinx.fem.petsc import assemble_vector
-
 from contactdamage import api, compat
 from contactdamage.geometry import build_mesh
 from contactdamage.output import ResultsWriter
@@ -78,30 +72,17 @@ def closed_form(scene, load_factor: float = 1.0) -> tuple[float, float]:
 
 
 def contact_pressures(problem) -> tuple[np.ndarray, np.ndarray]:
-    """The slave nodes' x and contact pressures, every rank's, on every rank (collective).
-
-    On a rigid plane, the contact's nodal pressures; on another body (two-body contact),
-    ``int p phi_i ds / int phi_i ds`` with the pairing's own nodal (GLL) quadrature."""
+    """The slave nodes' x and contact pressures, every rank's, on every rank (collective):
+    the rigid contact's nodal pressures, or the two-body pairing's (its master displacement
+    ``P u`` brought up to the current ``u`` first)."""
     comm = problem.comm
-    if problem.pairing is None:
-        nodes = problem.contact.nodal()
-        return (np.concatenate(comm.allgather(nodes["x"][:, 0])),
-                np.concatenate(comm.allgather(nodes["pressure"])))
-    pair = problem.pairing.pairs[0]
-    problem.pairing.transfer(compat.petsc_vec(problem.u))
-    v = ufl.TestFunction(problem.V)
-    vectors = []
-    for integrand in (pair.pressure, 1.0):
-        b = assemble_vector(fem.form(integrand * v[1] * pair.ds))
-        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
-        vectors.append(b.array.reshape(-1, 2)[:, 1].copy())
-        b.destroy()
-    force, length = vectors
-    owned = problem.V.dofmap.index_map.size_local
-    x = problem.V.tabulate_dof_coordinates()[:owned, 0]
-    on = length > 0
-    return (np.concatenate(comm.allgather(x[on])),
-            np.concatenate(comm.allgather(force[on] / length[on])))
+    terms = problem.contact
+    if problem.pairing is not None:
+        terms = problem.pairing
+        terms.transfer(compat.petsc_vec(problem.u))
+    nodes = terms.nodal()
+    return (np.concatenate(comm.allgather(nodes["x"][:, 0])),
+            np.concatenate(comm.allgather(nodes["pressure"])))
 
 
 def measure(problem) -> dict:

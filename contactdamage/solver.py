@@ -47,8 +47,7 @@ def _set_from_options(snes: PETSc.SNES | PETSc.KSP, prefix: str, defaults: dict)
 ROUND_OFF_STEP = 1e-12
 
 
-# The staggered loop has stalled when this many sweeps in a row bring no halving of the
-# best damage change before them (DamageFixedPoint.stalled).
+# The sweeps over which the staggered loop's rate of contraction is measured (stalled()).
 STALL_WINDOW = 40
 
 # How closely a dissipation-controlled step meets its dissipation: the constraint only
@@ -66,6 +65,24 @@ BACKTRACKS = 4
 # until the two agree to HOLD_TOLERANCE.
 HOLD_SWEEPS = 20
 HOLD_TOLERANCE = 1e-3
+
+def stalled(changes: list[float], tolerance: float, budget: int,
+            window: int = STALL_WINDOW) -> bool:
+    """Whether a fixed-point loop with these changes, one a sweep, cannot settle: at the rate
+    its best change fell over the last ``window`` sweeps it would not reach ``tolerance``
+    within ``budget`` sweeps in all (or it did not fall at all). A loop that contracts
+    slowly but surely goes on; one that wanders, its change up and down around a level,
+    stops after ``2 window`` sweeps instead of running out its budget."""
+    if len(changes) < 2 * window:
+        return False
+    before, recent = min(changes[:-window]), min(changes[-window:])
+    if recent <= tolerance:
+        return False
+    if not recent < before:
+        return True
+    rate = math.log(recent / before) / window  # per sweep, < 0
+    return len(changes) + math.log(tolerance / recent) / rate > budget
+
 
 class StepFailure(RuntimeError):
     """A load step did not converge (the message says why)."""
@@ -967,34 +984,53 @@ class DamageFixedPoint:
     orders of magnitude (the plain loop contracts slowly once damage localises). Any other
     option can be set with the ``cd_damage_`` prefix, e.g. ``-cd_damage_snes_monitor``.
 
+    Where the accelerated loop stops contracting or runs out of sweeps, the step's damage
+    loop starts again from the step's start as the plain loop (prefix ``cd_damage_plain_``,
+    its own ``solver.max_staggered_iterations``). Where a local model's damage can grow in
+    two bands, Anderson's extrapolation carries it from one to the other and back without
+    end; the plain loop, each sweep the Mazars update of the last, settles on one (the local
+    punch, docs/stability.md).
+
     Args:
         problem: The damage problem.
         displacement: Its displacement solver.
+        log: Where a fallback to the plain loop is reported.
     """
 
     def __init__(self, problem: DamageProblem,
                  displacement: DisplacementSolver | ControlledSolver,
-                 prefix: str = "cd_damage_"):
+                 prefix: str = "cd_damage_", log: Callable[[str], None] | None = None):
         self.problem = problem
         self.displacement = displacement
+        self.log = log
         s = problem.scene.solver
         self.owned = problem.Q.dofmap.index_map.size_local
         self.x = compat.petsc_vec(problem.D).copy()
         self.f = self.x.duplicate()
-        self.snes = PETSc.SNES().create(problem.comm)
-        self.snes.setOptionsPrefix(prefix)
-        self.snes.setFunction(self._gap, self.f)
-        self.snes.setConvergenceTest(self._converged)
-        self.snes.setTolerances(max_it=s.max_staggered_iterations)
-        self.snes.setMaxFunctionEvaluations(10 * s.max_staggered_iterations + 10)
         kind = "anderson" if s.damage_acceleration == "anderson" else "nrichardson"
-        _set_from_options(self.snes, prefix, {"snes_type": kind, "snes_anderson_m": 5,
-                                              "snes_linesearch_type": "basic"})
+        self.snes = self._loop(prefix, {"snes_type": kind, "snes_anderson_m": 5,
+                                        "snes_linesearch_type": "basic"})
+        # The plain loop to fall back on, unless it is the loop already.
+        self.plain = (None if self.snes.getType() == "nrichardson" else
+                      self._loop(prefix + "plain_", {"snes_type": "nrichardson",
+                                                     "snes_linesearch_type": "basic"}))
         self.change = np.inf
         self.changes: list[float] = []
         self.evaluations = 0
         self.snes_iterations = 0
+        self.fallbacks = 0  # steps the plain loop settled after the accelerated one stalled
         self.failure: StepFailure | None = None
+
+    def _loop(self, prefix: str, defaults: dict) -> PETSc.SNES:
+        s = self.problem.scene.solver
+        snes = PETSc.SNES().create(self.problem.comm)
+        snes.setOptionsPrefix(prefix)
+        snes.setFunction(self._gap, self.f)
+        snes.setConvergenceTest(self._converged)
+        snes.setTolerances(max_it=s.max_staggered_iterations)
+        snes.setMaxFunctionEvaluations(10 * s.max_staggered_iterations + 10)
+        _set_from_options(snes, prefix, defaults)
+        return snes
 
     def _gap(self, snes, x, f) -> None:
         p = self.problem
@@ -1019,13 +1055,6 @@ class DamageFixedPoint:
         self.change = p.comm.allreduce(local, op=MPI.MAX)
         self.changes.append(self.change)
 
-    def stalled(self) -> bool:
-        """The loop has stopped contracting: over the last :data:`STALL_WINDOW` sweeps the
-        damage change never fell below half the best change before them."""
-        c = self.changes
-        w = STALL_WINDOW
-        return len(c) >= 2 * w and min(c[-w:]) > 0.5 * min(c[:-w])
-
     def _converged(self, snes, it, norms) -> int:
         if self.failure is not None:
             return PETSc.SNES.ConvergedReason.DIVERGED_FUNCTION_DOMAIN
@@ -1033,12 +1062,26 @@ class DamageFixedPoint:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
         if self.evaluations >= self.problem.scene.solver.max_staggered_iterations:
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
-        if self.stalled():
+        s = self.problem.scene.solver
+        if stalled(self.changes, s.damage_tolerance, s.max_staggered_iterations):
             return PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN
         return PETSc.SNES.ConvergedReason.ITERATING
 
+    def _run(self, snes: PETSc.SNES) -> int:
+        """One loop from the trial damage in ``problem.D``; returns its SNES reason."""
+        self.evaluations = 0
+        self.change = np.inf
+        self.changes = []
+        self.failure = None
+        self.x.array = self.problem.D.x.array[: self.owned]
+        compat.snes_solve(snes, self.x)
+        if self.failure is not None:
+            raise self.failure
+        return snes.getConvergedReason()
+
     def solve(self) -> tuple[int, int]:
-        """Run the loop from the current trial damage.
+        """Run the loop from the current trial damage (again as the plain loop from there
+        if the accelerated one stalls).
 
         Returns:
             (displacement solves, total Newton iterations).
@@ -1047,36 +1090,56 @@ class DamageFixedPoint:
             StepFailure: The loop or a displacement solve failed.
         """
         p = self.problem
-        self.evaluations = self.snes_iterations = 0
-        self.change = np.inf
-        self.changes = []
-        self.failure = None
-        self.x.array = p.D.x.array[: self.owned]
-        compat.snes_solve(self.snes, self.x)
-        if self.failure is not None:
-            raise self.failure
-        reason = self.snes.getConvergedReason()
+        self.snes_iterations = 0
+        controlled = isinstance(self.displacement, ControlledSolver)
+        # The step's start; under indirect control the load factor is part of it.
+        start = (p.D.x.array.copy(), p.u.x.array.copy(),
+                 self.displacement.lam if controlled else 0.0)
+        reason = self._run(self.snes)
+        sweeps = self.evaluations
+        if self.plain is not None and reason in (PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN,
+                                                 PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT):
+            how = ("stopped contracting" if reason == PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN
+                   else "ran out of sweeps")
+            accelerated = (f"{self.snes.getType()} {how} after {self.evaluations} sweeps "
+                           f"(damage change {self.change:.2e})")
+            p.D.x.array[:], p.u.x.array[:], lam = start
+            if controlled:
+                self.displacement.lam = lam
+            reason = self._run(self.plain)
+            sweeps += self.evaluations
+            if reason < 0:
+                raise StepFailure(f"staggered damage loop: {accelerated}, and the plain loop "
+                                  f"from the step's start {self._failure(reason)}")
+            self.fallbacks += 1
+            if self.log is not None:
+                self.log(f"  staggered damage loop: {accelerated}; the plain loop from the "
+                         f"step's start settled it in {self.evaluations} sweeps")
         if reason > 0:
-            return self.evaluations, self.snes_iterations
+            return sweeps, self.snes_iterations
+        raise StepFailure(f"staggered damage loop {self._failure(reason)}")
+
+    def _failure(self, reason: int) -> str:
+        """How the last loop stopped, in words."""
         best = min(self.changes, default=np.inf)
-        tol = p.scene.solver.damage_tolerance
+        tol = self.problem.scene.solver.damage_tolerance
         if reason == PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN:
-            how = (f"stopped contracting: the damage change was {self.change:.2e} after "
-                   f"{self.evaluations} sweeps and never fell below {best:.2e} in the last "
-                   f"{STALL_WINDOW} (tolerance {tol:.0e}); the staggered scheme cannot settle "
-                   "this step (solver.scheme = \"newton\" solves u and damage together; "
-                   "a [control] section follows a snap-back with the staggered scheme)")
-        elif reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT:
-            how = (f"did not reach the damage tolerance {tol:.0e} in {self.evaluations} sweeps "
-                   f"(last change {self.change:.2e}, best {best:.2e})")
-        else:
-            how = f"failed after {self.evaluations} sweeps: {_REASONS.get(reason, reason)}"
-        raise StepFailure(f"staggered damage loop {how}")
+            return (f"stopped contracting: the damage change was {self.change:.2e} after "
+                    f"{self.evaluations} sweeps, its best {best:.2e}, too slow a fall over the "
+                    f"last {STALL_WINDOW} to reach the tolerance {tol:.0e} in "
+                    f"{self.problem.scene.solver.max_staggered_iterations} sweeps; the "
+                    "staggered scheme cannot settle "
+                    "this step (solver.scheme = \"newton\" solves u and damage together; "
+                    "a [control] section follows a snap-back with the staggered scheme)")
+        if reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT:
+            return (f"did not reach the damage tolerance {tol:.0e} in {self.evaluations} "
+                    f"sweeps (last change {self.change:.2e}, best {best:.2e})")
+        return f"failed after {self.evaluations} sweeps: {_REASONS.get(reason, reason)}"
 
     def destroy(self) -> None:
-        self.snes.destroy()
-        self.x.destroy()
-        self.f.destroy()
+        for obj in (self.snes, self.plain, self.x, self.f):
+            if obj is not None:
+                obj.destroy()
 
 
 def staggered_step(problem: DamageProblem,

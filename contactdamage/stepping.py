@@ -262,7 +262,7 @@ class LoadPath:
                        else DisplacementSolver(problem))
         # No damage to settle (Newton solves it with u; an elastic body has none).
         self.fixed_point = (None if problem.newton or problem.elastic
-                            else DamageFixedPoint(problem, self.solver))
+                            else DamageFixedPoint(problem, self.solver, log=log))
         self.arc = (DissipationControl(problem, self.solver) if problem.dissipation_control
                     else None)
         self.end_reason = "reached load factor 1"
@@ -487,7 +487,7 @@ class ControlPath:
         ctl = problem.scene.control
         self.solver = DisplacementSolver(problem)
         self.controlled = ControlledSolver(problem, self.solver)
-        self.fixed_point = DamageFixedPoint(problem, self.controlled)
+        self.fixed_point = DamageFixedPoint(problem, self.controlled, log=log)
         self.incremental = ctl.kind == "strain_increment"  # the target is each step's increment
         self.controlled.start_step()
         self.end_reason = f"reached the control value {ctl.value:.6g}"

@@ -157,6 +157,42 @@ def test_forced_failure_staggered(shared_tmp):
     _check_failed_run(out, "did not reach the damage tolerance", expected_rows)
 
 
+def test_a_stalled_accelerated_loop_falls_back_on_the_plain_loop(shared_tmp):
+    """Where Anderson stops (here made to, by an iteration limit of 2 through its PETSc
+    prefix), the step's damage loop starts again from the step's start as the plain loop:
+    the run is the plain loop's, step for step, with Anderson's sweeps added to the count
+    of the steps it could not settle."""
+    from petsc4py import PETSc
+
+    # The local notched bar's first two damaging steps (steps 8 and 9) take the plain loop
+    # 34 and 53 sweeps.
+    common = ['model.regularisation="local"', 'solver.scheme="staggered"', "solver.max_steps=9",
+              "output.fields=false", "output.plots=false"]
+    runs = {}
+    opts = PETSc.Options()
+    for name, extra in (("plain", ['solver.damage_acceleration="none"']),
+                        ("fallback", [])):
+        if name == "fallback":
+            opts["cd_damage_snes_max_it"] = 2
+        try:
+            summary = run_scene(load_scene("notched_bar", [*common, *extra]),
+                                shared_tmp / name, quiet=True)
+        finally:
+            opts.delValue("cd_damage_snes_max_it")
+        assert "step budget" in summary["reason"]
+        runs[name] = np.genfromtxt(shared_tmp / name / "history.csv", delimiter=",",
+                                   names=True)
+    plain, fallback = runs["plain"], runs["fallback"]
+    for column in ("load_factor", "force", "D_max"):
+        np.testing.assert_allclose(fallback[column], plain[column], rtol=1e-12)
+    settled = plain["staggered_iterations"] > 3  # more than Anderson's 2 iterations give
+    assert settled.sum() == 2 and fallback["D_max"][-1] > 0.2
+    # Anderson's limit stops it after its first evaluation and 2 iterations: 3 sweeps.
+    np.testing.assert_array_equal(fallback["staggered_iterations"][settled],
+                                  plain["staggered_iterations"][settled] + 3)
+    np.testing.assert_array_equal(fallback["staggered_iterations"][~settled], 1)
+
+
 def test_forced_failure_newton(shared_tmp):
     """One Newton iteration is not enough once damage grows in the clamped block (its
     elastic steps need one): the run stops at the first step that damages, which a normal

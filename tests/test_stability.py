@@ -103,13 +103,20 @@ def test_a_dissipation_step_grows_up_to_its_share_of_the_stored_energy():
 
 
 def test_stalled_damage_loop_is_detected():
-    w = solvers.STALL_WINDOW
-    slow = types.SimpleNamespace(changes=list(1e-2 * 0.97 ** np.arange(2 * w)))
-    assert not solvers.DamageFixedPoint.stalled(slow)  # contracting, if slowly
-    flat = types.SimpleNamespace(changes=[1e-2] * w + list(1e-4 * (1 + 0.5 * np.sin(
-        np.arange(w)))) + list(1e-4 * (1 + 0.5 * np.cos(np.arange(w)))))
-    assert solvers.DamageFixedPoint.stalled(flat)
-    assert not solvers.DamageFixedPoint.stalled(types.SimpleNamespace(changes=[1e-4] * w))
+    """The staggered loop goes on while its rate of contraction reaches the tolerance within
+    its budget, and stops once it cannot."""
+    w, tol, budget = solvers.STALL_WINDOW, 1e-6, 200
+    # 0.97 a sweep: 9.0e-4 after 80 sweeps, 1e-6 after 303.
+    slow = list(1e-2 * 0.97 ** np.arange(2 * w))
+    assert solvers.stalled(slow, tol, budget) and solvers.stalled(slow, tol, 300)
+    assert not solvers.stalled(slow, tol, budget=305)
+    flat = [1e-2] * w + list(1e-4 * (1 + 0.5 * np.sin(np.arange(w)))) + list(
+        1e-4 * (1 + 0.5 * np.cos(np.arange(w))))
+    assert solvers.stalled(flat, tol, budget)
+    assert not solvers.stalled([1e-4] * w, tol, budget)  # too few sweeps to tell
+    # Close to the tolerance, a slow fall still gets there: 1.4e-6 at 0.99 a sweep.
+    near = list(2.1e-6 * 0.99 ** np.arange(2 * w))
+    assert not solvers.stalled(near, tol, budget)
 
 
 def _notched_bar(extra: list[str]):
@@ -355,17 +362,22 @@ def test_punch_reaches_its_full_indentation(shared_tmp):
     assert np.all(rows["held_gap"] <= solvers.HOLD_TOLERANCE)
 
 
-def _punch_path(folder, overrides: list[str], end_share: float):
+def _punch_path(folder, overrides: list[str], end_share: float | None):
     """Run the punch with ``overrides``; check that it reaches its full travel, passes its
     peak in the first half of its steps, ends below ``end_share`` of the peak force, and
-    keeps the energy balance within 1 % of the external work at every step."""
+    keeps the energy balance within 1 % of the external work at every step. With
+    ``end_share`` None: that the force falls below 0.95 of the largest one before it
+    somewhere (it passes a peak) instead."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false", *overrides])
     summary = run_scene(scene, folder, quiet=True)
     assert summary["converged"], summary["reason"]
     rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
     force = np.abs(rows["force"])
     assert rows["displacement"][-1] == pytest.approx(abs(scene.contacts[1].motion[1]))
-    assert np.argmax(force) < len(force) // 2 and force[-1] < end_share * force.max()
+    if end_share is None:
+        assert np.min(force / np.maximum.accumulate(force)) < 0.95
+    else:
+        assert np.argmax(force) < len(force) // 2 and force[-1] < end_share * force.max()
     assert rows["energy_error"].max() < 1e-2
     return rows
 
@@ -389,20 +401,28 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="decided by the machine: it passed on the one it was "
-                   "written on; on the AMD EPYC of session 18 the staggered loop stops at 0.1375 "
-                   "of the travel, its Anderson iterates wandering between two bands, at every "
-                   "commit tried back to the test's own and on 9.5 and 10.5 mm meshes "
-                   "(docs/stability.md, 'What passes now')")
-def test_local_punch_reaches_its_full_indentation(shared_tmp):
+@pytest.mark.parametrize("variant", [
+    [],
+    ["contact.1.radius=0.08", "contact.1.centre=[0.1, 0.18]"],  # R = 80 mm
+    ["geometry.mesh_size=0.0095"],
+    ["geometry.mesh_size=0.0105"],
+])
+def test_local_punch_reaches_its_full_indentation(shared_tmp, variant):
     """The punch with the local model, as a user runs it (``--set
-    model.regularisation=local``): its ``scheme = "auto"`` takes the staggered loop with
-    Anderson mixing, which goes the whole 1 mm along a path (the energy balance within
-    1.3e-3 at every step, measured; 317 steps, 56 s), where Newton stops at 0.08 mm (held
-    points that never settle). Its force passes its peak (1.10 MN at 0.23 mm) and ends at
-    0.90 of it: the local model's damage stays in a thin band under the punch, where the
-    gradient model crushes a wedge and keeps 1.3 % (test_punch_reaches_its_full_indentation)."""
-    _punch_path(shared_tmp / "punch_local", ['model.regularisation="local"'], end_share=0.95)
+    model.regularisation=local``), and with an 80 mm radius or a 9.5 or 10.5 mm mesh: its
+    ``scheme = "auto"`` takes the staggered loop with Anderson mixing, which falls back on
+    the plain loop in the steps where Anderson carries the damage between two bands and back
+    (docs/stability.md), and goes the whole 1 mm along a path (the energy balance within
+    1.3e-3 at every step, measured; 317 steps, 13 s), where Newton stops at 0.08 mm (held
+    points that never settle). Its force passes its peak (1.09 MN at 0.22 mm) and ends at
+    0.90 of it (0.87 to 0.94 on the other meshes): the local model's damage stays in a thin
+    band under the punch, where the gradient model crushes a wedge and keeps 1.3 %
+    (test_punch_reaches_its_full_indentation). The 80 mm punch's force falls to 0.93 of its
+    first peak, then rises to a second one as its wider contact engages past 0.7 mm.
+    Without the fallback the run stopped at 0.1375 of the travel on the machine of session
+    18, at 0.12 and 0.065 on the 9.5 and 10.5 mm meshes."""
+    folder = shared_tmp / ("punch_local_" + "_".join(v.split("=")[0] for v in variant))
+    _punch_path(folder, ['model.regularisation="local"', *variant], end_share=None)
 
 
 def _elastic_punch(extra: list[str]):

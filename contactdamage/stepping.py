@@ -487,7 +487,8 @@ class ControlPath:
         ctl = problem.scene.control
         self.solver = DisplacementSolver(problem)
         self.controlled = ControlledSolver(problem, self.solver)
-        self.fixed_point = DamageFixedPoint(problem, self.controlled, log=log)
+        self.fixed_point = (None if problem.elastic  # its step is the displacement solve
+                            else DamageFixedPoint(problem, self.controlled, log=log))
         self.incremental = ctl.kind == "strain_increment"  # the target is each step's increment
         self.controlled.start_step()
         self.end_reason = f"reached the control value {ctl.value:.6g}"
@@ -576,7 +577,8 @@ class ControlPath:
         return self.solver.linear_contexts()
 
     def destroy(self) -> None:
-        self.fixed_point.destroy()
+        if self.fixed_point is not None:
+            self.fixed_point.destroy()
         self.solver.destroy()
 
 

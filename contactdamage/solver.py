@@ -66,6 +66,7 @@ BACKTRACKS = 4
 HOLD_SWEEPS = 20
 HOLD_TOLERANCE = 1e-3
 
+
 def stalled(changes: list[float], tolerance: float, budget: int,
             window: int = STALL_WINDOW) -> bool:
     """Whether a fixed-point loop with these changes, one a sweep, cannot settle: at the rate
@@ -1018,7 +1019,6 @@ class DamageFixedPoint:
         self.changes: list[float] = []
         self.evaluations = 0
         self.snes_iterations = 0
-        self.fallbacks = 0  # steps the plain loop settled after the accelerated one stalled
         self.failure: StepFailure | None = None
 
     def _loop(self, prefix: str, defaults: dict) -> PETSc.SNES:
@@ -1111,7 +1111,6 @@ class DamageFixedPoint:
             if reason < 0:
                 raise StepFailure(f"staggered damage loop: {accelerated}, and the plain loop "
                                   f"from the step's start {self._failure(reason)}")
-            self.fallbacks += 1
             if self.log is not None:
                 self.log(f"  staggered damage loop: {accelerated}; the plain loop from the "
                          f"step's start settled it in {self.evaluations} sweeps")

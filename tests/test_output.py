@@ -477,7 +477,10 @@ def test_an_error_on_one_rank_ends_every_rank(tmp_path):
                            str(tmp_path / "out")], env=SUBPROCESS_ENV, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == cli.EXIT_INTERNAL, proc.stderr
-    ours = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    # Rank 1's line and Open MPI's abort banner share its stderr: on Debian 13 a blank of
+    # the banner once landed in front of the line (CI of session 19), so it is stripped.
+    ours = [line.strip() for line in proc.stderr.splitlines()
+            if line.strip().startswith("error:")]
     assert ours == ["error: rank 1: RuntimeError: disk on fire"], proc.stderr
 
 

@@ -1092,13 +1092,14 @@ class DamageFixedPoint:
         p = self.problem
         self.snes_iterations = 0
         controlled = isinstance(self.displacement, ControlledSolver)
-        # The step's start; under indirect control the load factor is part of it.
-        start = (p.D.x.array.copy(), p.u.x.array.copy(),
-                 self.displacement.lam if controlled else 0.0)
+        # The step's start, kept only where there is a plain loop to start again from it
+        # (under indirect control the load factor is part of it).
+        start = None if self.plain is None else (
+            p.D.x.array.copy(), p.u.x.array.copy(), self.displacement.lam if controlled else 0.0)
         reason = self._run(self.snes)
         sweeps = self.evaluations
-        if self.plain is not None and reason in (PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN,
-                                                 PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT):
+        if start is not None and reason in (PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN,
+                                            PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT):
             how = ("stopped contracting" if reason == PETSc.SNES.ConvergedReason.DIVERGED_LOCAL_MIN
                    else "ran out of sweeps")
             accelerated = (f"{self.snes.getType()} {how} after {self.evaluations} sweeps "
@@ -1127,9 +1128,9 @@ class DamageFixedPoint:
                     f"{self.evaluations} sweeps, its best {best:.2e}, too slow a fall over the "
                     f"last {STALL_WINDOW} to reach the tolerance {tol:.0e} in "
                     f"{self.problem.scene.solver.max_staggered_iterations} sweeps; the "
-                    "staggered scheme cannot settle "
-                    "this step (solver.scheme = \"newton\" solves u and damage together; "
-                    "a [control] section follows a snap-back with the staggered scheme)")
+                    "staggered scheme cannot settle this step (solver.scheme = \"newton\" "
+                    "solves u and damage together; a [control] section follows a snap-back "
+                    "with the staggered scheme)")
         if reason == PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT:
             return (f"did not reach the damage tolerance {tol:.0e} in {self.evaluations} "
                     f"sweeps (last change {self.change:.2e}, best {best:.2e})")

@@ -100,6 +100,7 @@ bench: setup
 	$(PY) benchmarks/pareto_notched_bar.py
 	$(PY) benchmarks/pareto_mindlin.py
 	$(PY) benchmarks/pareto_brazilian.py
+	$(PY) benchmarks/integral_memory.py  # the committed table also ran --baseline (a worktree of 0806345)
 	$(PY) benchmarks/scaling.py  # about 45 minutes
 
 # Akantu 5.0.7 side by side on its Hertz meshes (benchmarks/results/peer_hertz.*, about

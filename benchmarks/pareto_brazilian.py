@@ -24,6 +24,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import pareto_chart  # benchmarks/pareto_chart.py: the panels the Pareto charts share
 from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
@@ -138,17 +139,12 @@ if comm.rank == 0:
     front = pareto([r for r in rows if r["converged"]], error)
     fig, ax = plt.subplots(figsize=(6.5, 4.6), constrained_layout=True)
     for name in charted:
-        mine = [r for r in rows if r["method"] == name and r["converged"]]
-        ax.loglog([r["solve_s"] for r in mine], [max(r["error"], 1e-6) for r in mine],
-                  marker="o", label=name)
-    ax.loglog([r["solve_s"] for r in front], [max(r["error"], 1e-6) for r in front],
-              color="0.6", lw=6, alpha=0.35, zorder=0, label="Pareto front")
-    ax.set(xlabel=f"solve wall time (s), {comm.size} rank(s)",
-           ylabel="|error| of the centre stress (against the reference)",
-           title="Brazilian test, elastic: centre stress against time\n"
+        pareto_chart.series(ax, rows, "error", name)
+    pareto_chart.front(ax, front, "error")
+    pareto_chart.finish(ax, "|error| of the centre stress (against the reference)", comm.size)
+    ax.set_title("Brazilian test, elastic: centre stress against time\n"
                  f"element sizes × {factors[0]:g} → {factors[-1]:g} of the scene's "
                  f"(reference: both × {reference[1]:g})")
-    ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.savefig(folder / "pareto_brazilian.png", dpi=110)
 

@@ -29,6 +29,7 @@ import logging
 from pathlib import Path
 
 import numpy as np
+import pareto_chart  # benchmarks/pareto_chart.py: the panels the Pareto charts share
 from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
@@ -66,6 +67,7 @@ parser.add_argument("--scene", choices=tuple(SURFACE), default="hertz",
                     help="the rigid plane (hertz) or the elastic block (hertz_block)")
 parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
 parser.add_argument("--peer-json", type=Path, help="peer_hertz.py's peer_hertz.json")
+parser.add_argument("--table", type=Path, default=Path(__file__).parent / "results")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 if args.peer_json and args.scene != "hertz":
@@ -129,8 +131,8 @@ if comm.rank == 0:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder = Path(__file__).parent / "results"
-    folder.mkdir(exist_ok=True)
+    folder = args.table
+    folder.mkdir(parents=True, exist_ok=True)
     everything = rows + peers
     stem = f"pareto_{args.scene}"
     write_csv(everything, folder / f"{stem}.csv")
@@ -141,18 +143,12 @@ if comm.rank == 0:
     front = pareto([r for r in rows if r["converged"]], error)
     for ax, (key, label) in zip(axes, measures, strict=True):
         for method in dict.fromkeys(r["method"] for r in everything):
-            mine = [r for r in everything if r["method"] == method and r["converged"]]
             style = dict(marker="s", ls=":", ms=7) if method.startswith("Akantu") else \
-                dict(marker="^", ls=":", mfc="none") if "mesh)" in method else dict(marker="o")
-            ax.loglog([r["solve_s"] for r in mine], [max(abs(r[key]), 1e-6) for r in mine],
-                      label=method, **style)
+                dict(marker="^", ls=":", mfc="none") if "mesh)" in method else {}
+            pareto_chart.series(ax, everything, key, method, **style)
         if key != "profile":
-            ax.loglog([r["solve_s"] for r in front], [max(abs(r[key]), 1e-6) for r in front],
-                      color="0.6", lw=6, alpha=0.35, zorder=0, label="Pareto front (max of a, p0)")
-        ax.set_xlabel("solve wall time (s), 1 rank" if comm.size == 1 else
-                      f"solve wall time (s), {comm.size} ranks")
-        ax.set_ylabel(label)
-        ax.grid(True, which="both", alpha=0.3)
+            pareto_chart.front(ax, front, key, "Pareto front (max of a, p0)")
+        pareto_chart.finish(ax, label, comm.size)
     axes[0].legend(fontsize=7)
     coarsest = max(r["fine_size"] for r in rows)
     a = hertz_study.closed_form(load_scene(args.scene))[0]

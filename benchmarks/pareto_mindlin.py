@@ -22,6 +22,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pareto_chart  # benchmarks/pareto_chart.py: the panels the Pareto charts share
 from timed_steps import timed_steps  # benchmarks/timed_steps.py: the load steps on the clock
 
 from mpi4py import MPI
@@ -98,14 +99,10 @@ if comm.rank == 0:
                 ("traction_rms", "RMS of |t| − t_CM over |x| < a, / (μ p0)"))
     for ax, (key, label) in zip(axes, measures, strict=True):
         for name in METHODS:
-            mine = [r for r in rows if r["method"] == name and r["converged"]]
-            ax.loglog([r["solve_s"] for r in mine], [max(r[key], 1e-6) for r in mine],
-                      marker="o", label=name)
+            pareto_chart.series(ax, rows, key, name)
         if key == "err_c":
-            ax.loglog([r["solve_s"] for r in front], [max(r[key], 1e-6) for r in front],
-                      color="0.6", lw=6, alpha=0.35, zorder=0, label="Pareto front")
-        ax.set(xlabel=f"solve wall time (s), {comm.size} rank(s)", ylabel=label)
-        ax.grid(True, which="both", alpha=0.3)
+            pareto_chart.front(ax, front, key)
+        pareto_chart.finish(ax, label, comm.size)
     axes[0].legend(fontsize=8)
     fig.suptitle("Cattaneo–Mindlin (cylinder on a block of the same concrete, μ = 0.5):\n"
                  f"accuracy against time, element size at the contact {sizes[0]:.3g} → "

@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pareto_chart  # benchmarks/pareto_chart.py: the panels the Pareto charts share
 
 from mpi4py import MPI
 
@@ -51,6 +52,7 @@ TARGETS = (1e-2, 3e-3, 1e-3)
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--quick", action="store_true", help="the two coarsest sizes only")
+parser.add_argument("--table", type=Path, default=Path(__file__).parent / "results")
 args = parser.parse_args()
 comm = MPI.COMM_WORLD
 logging.disable(logging.INFO)  # the JIT build of FFCx forms logs every compiler call
@@ -114,7 +116,8 @@ if comm.rank == 0:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    folder = Path(__file__).parent / "results"
+    folder = args.table
+    folder.mkdir(parents=True, exist_ok=True)
     write_csv(rows + [r for r in references.values() if "reference" in r["method"]],
               folder / "pareto_notched_bar.csv")
     converged = [r for r in rows if r["converged"]]
@@ -123,17 +126,11 @@ if comm.rank == 0:
                                        ("err_energy", "|error of the dissipated energy|")),
                                 strict=True):
         for model in REFERENCES:  # the front in this panel's own error
-            front = pareto([r for r in converged if r["method"].startswith(model)],
-                           lambda r, key=key: abs(r[key]))
-            ax.loglog([r["solve_s"] for r in front], [max(abs(r[key]), 1e-6) for r in front],
-                      color="0.6", lw=6, alpha=0.35, zorder=0)
+            pareto_chart.front(ax, pareto([r for r in converged if r["method"].startswith(model)],
+                                          lambda r, key=key: abs(r[key])), key, None)
         for method in METHODS:
-            mine = [r for r in converged if r["method"] == method]
-            ax.loglog([r["solve_s"] for r in mine], [max(abs(r[key]), 1e-6) for r in mine],
-                      marker="o", ls="--" if "plain" in method else "-", label=method)
-        ax.set_xlabel(f"solve wall time (s), {comm.size} rank(s)")
-        ax.set_ylabel(label)
-        ax.grid(True, which="both", alpha=0.3)
+            pareto_chart.series(ax, converged, key, method, ls="--" if "plain" in method else "-")
+        pareto_chart.finish(ax, label, comm.size)
     axes[0].legend(fontsize=8)
     fig.suptitle("Notched bar in tension (plane stress, l_c = 20 mm): accuracy against time "
                  f"over refinement (h = {1e3 * sizes[0]:g} → {1e3 * sizes[-1]:g} mm in the band)\n"

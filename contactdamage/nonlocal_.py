@@ -39,8 +39,6 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-import scipy.sparse
-from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from mpi4py import MPI
@@ -51,6 +49,7 @@ import ufl
 from dolfinx import fem
 
 from . import compat
+from .gaussian_weights import DEFAULT_MEMORY_LIMIT, GaussianWeights
 
 KINDS = ("local", "gradient", "integral")
 
@@ -261,18 +260,24 @@ class IntegralAverager:
     and ``V_j`` the integration volume of point ``j`` (reference weight times ``|det J|``).
     Normalising each row makes uniform fields exact, boundaries included.
 
+    Memory: at a fixed ``s`` the number of weights grows as the square of the point count.
+    They are stored (one CSR matrix, 12 bytes a weight) while that fits in
+    ``memory_limit``; beyond, each :meth:`average` evaluates them again tile by tile
+    (:mod:`contactdamage.gaussian_weights`), in memory linear in the point count and about 7
+    times the time of the stored product.
+
     Parallel design: the coordinates, volumes and bodies of all owned points of all ranks
-    are gathered once on every rank, and each rank stores the rows of its local+ghost points
-    against that global set (one CSR matrix). Each :meth:`average` then gathers all owned
-    values on every rank: O(total points) communication per call and O(total points) memory
-    per rank. This is simple and fine for the 2D scenes of this project; a ghost-region
-    exchange of the points within ``cutoff * s`` of the partition boundary is the scalable
-    alternative.
+    are gathered once on every rank, and each rank holds the rows of its local+ghost points
+    against that global set. Each :meth:`average` then gathers all owned values on every
+    rank: O(total points) communication per call and O(total points) memory per rank. This
+    is simple and fine for the 2D scenes of this project; a ghost-region exchange of the
+    points within ``cutoff * s`` of the partition boundary is the scalable alternative.
 
     Attributes:
         length: ``s``.
         cutoff: Truncation radius in units of ``s``.
         num_nonzeros: Global number of weights (owned rows of all ranks).
+        stored: The weights are held as a matrix (else evaluated in every average).
         num_points: Global number of quadrature points.
         coordinates: Physical coordinates of the local+ghost points, shape (n, gdim).
         volumes: Integration volumes of the local+ghost points.
@@ -286,8 +291,9 @@ class IntegralAverager:
         length: float,
         quadrature_degree: int,
         cutoff: float = 3.0,
+        memory_limit: float = DEFAULT_MEMORY_LIMIT,
     ) -> None:
-        """Build the weight matrix.
+        """Find the weights, and store them if they fit in ``memory_limit``.
 
         Args:
             mesh: The mesh (all bodies).
@@ -296,10 +302,14 @@ class IntegralAverager:
             length: Gaussian standard deviation ``s`` > 0.
             quadrature_degree: Degree of the Quadrature space holding ``eps_eq``.
             cutoff: Weights vanish beyond ``cutoff * s``; must be > 0.
+            memory_limit: GB per rank the stored weights may take (12 bytes a weight); when
+                one rank's would take more, every rank evaluates them in each average.
         """
         _check_length(length)
         if not cutoff > 0:
             raise ValueError(f"cutoff: must be > 0, got {cutoff}")
+        if not memory_limit >= 0:
+            raise ValueError(f"memory_limit: must be >= 0, got {memory_limit}")
         self.mesh = mesh
         self.length = float(length)
         self.cutoff = float(cutoff)
@@ -332,32 +342,15 @@ class IntegralAverager:
         global_volumes = everything[:, gdim]
         global_bodies = everything[:, gdim + 1]
 
-        radius = self.cutoff * self.length
-        rows, cols, dists = [], [], []
-        # One pair of trees per body: pairs across bodies are never even generated.
-        for body in np.unique(global_bodies):
-            local_ids = np.flatnonzero(bodies == body)
-            if local_ids.size == 0:
-                continue
-            global_ids = np.flatnonzero(global_bodies == body)
-            pairs = cKDTree(coords[local_ids]).sparse_distance_matrix(
-                cKDTree(global_coords[global_ids]), radius, output_type="ndarray"
-            )
-            rows.append(local_ids[pairs["i"]])
-            cols.append(global_ids[pairs["j"]])
-            dists.append(pairs["v"])
-        rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.int64)
-        cols = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
-        dists = np.concatenate(dists) if dists else np.zeros(0)
-        values = np.exp(-0.5 * (dists / self.length) ** 2) * global_volumes[cols]
-        matrix = scipy.sparse.csr_matrix(
-            (values, (rows, cols)), shape=(self._num_local, self.num_points)
-        )
-        # Each point is its own neighbour (distance 0), so every row sum is positive.
-        row_sums = np.asarray(matrix.sum(axis=1)).reshape(-1)
-        matrix.data /= np.repeat(row_sums, np.diff(matrix.indptr))
-        self._matrix = matrix
-        self.num_nonzeros = int(comm.allreduce(int(matrix.indptr[self._num_owned]), op=MPI.SUM))
+        self._weights = GaussianWeights(coords, bodies, global_coords, global_bodies,
+                                        global_volumes, self.length, self.cutoff)
+        self.num_nonzeros = int(comm.allreduce(int(self._weights.counts[owned].sum()),
+                                               op=MPI.SUM))
+        # Every rank takes the same choice, so that every rank's average costs alike.
+        self.stored = bool(comm.allreduce(self._weights.matrix_bytes(), op=MPI.MAX)
+                           <= memory_limit * 1e9)
+        if self.stored:
+            self._weights.store()
         self._gathered = np.empty(self.num_points)
 
     def _point_bodies(self, cell_tags, nq: int) -> np.ndarray:
@@ -414,12 +407,12 @@ class IntegralAverager:
             )
         comm = self.mesh.comm
         if comm.size == 1:
-            return self._matrix @ values[: self._num_owned]
-        comm.Allgatherv(
-            np.ascontiguousarray(values[: self._num_owned]),
-            [self._gathered, (self._counts, self._displs), MPI.DOUBLE],
-        )
-        return self._matrix @ self._gathered
+            gathered = values[: self._num_owned]
+        else:
+            gathered = self._gathered
+            comm.Allgatherv(np.ascontiguousarray(values[: self._num_owned]),
+                            [gathered, (self._counts, self._displs), MPI.DOUBLE])
+        return self._weights.apply(gathered)
 
     def average_into(self, source: fem.Function, target: fem.Function) -> None:
         """Average ``source`` into ``target`` (Quadrature functions; ghosts filled too)."""
@@ -437,6 +430,7 @@ def make_regularisation(
     length: float,
     quadrature_degree: int,
     degree: int = 1,
+    memory_limit: float = DEFAULT_MEMORY_LIMIT,
 ) -> GradientSmoother | IntegralAverager | None:
     """Build the regularisation named ``kind``.
 
@@ -447,6 +441,7 @@ def make_regularisation(
         length: Characteristic length (ignored for "local").
         quadrature_degree: Degree of the Quadrature space of ``eps_eq``.
         degree: CG degree of the gradient field.
+        memory_limit: GB per rank the integral model's stored weights may take.
 
     Returns:
         None for "local", otherwise an object with ``regularise(source, target)``.
@@ -461,4 +456,5 @@ def make_regularisation(
     _check_length(length)
     if kind == "gradient":
         return GradientSmoother(mesh, length, quadrature_degree, degree=degree)
-    return IntegralAverager(mesh, cell_tags, length, quadrature_degree)
+    return IntegralAverager(mesh, cell_tags, length, quadrature_degree,
+                            memory_limit=memory_limit)

@@ -161,7 +161,8 @@ class DamageProblem:
         self.D = fem.Function(self.Q, name="D")
         # Nonlocal models drive damage by an average of eps_eq; only they get these fields.
         self.regularisation = make_regularisation(
-            scene.model.regularisation, msh, mesh_data.cell_tags, scene.model.length, self.qdeg)
+            scene.model.regularisation, msh, mesh_data.cell_tags, scene.model.length, self.qdeg,
+            memory_limit=scene.model.integral_memory)
         if self.regularisation is not None:
             self._eps_eq_q = fem.Function(self.Q, name="equivalent_strain")
             self.nonlocal_strain = fem.Function(self.Q, name="nonlocal_strain")

@@ -22,7 +22,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, ClassVar
 
-from contactdamage import mazars
+from contactdamage import gaussian_weights, mazars
 
 COMPONENTS = ("x", "y", "z")
 
@@ -111,6 +111,7 @@ class Model:
     degree: int = 1
     regularisation: str = "local"
     length: float = 0.075
+    integral_memory: float = gaussian_weights.DEFAULT_MEMORY_LIMIT
 
 
 @dataclass(frozen=True)
@@ -495,6 +496,9 @@ def _check_model(m: Model) -> None:
         raise SceneError("model.degree", f"must be 1 or 2, got {_show(m.degree)}")
     if m.regularisation != "local":
         _positive("model.length", m.length)
+    if not m.integral_memory >= 0:
+        raise SceneError("model.integral_memory", "must be >= 0 (GB per rank; 0: never stored)"
+                         f", got {_show(m.integral_memory)}")
 
 
 @dataclass(frozen=True)

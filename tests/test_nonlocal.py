@@ -360,16 +360,20 @@ def _profile(mesh):
     return ufl.sin(7 * x[0]) + x[0] * ufl.cos(5 * x[1])
 
 
-def test_integral_parallel_matches_serial():
+@pytest.mark.parametrize("memory_limit", [2.0, 0.0], ids=["stored", "on the fly"])
+def test_integral_parallel_matches_serial(memory_limit):
     """Distributed result (owned and ghost points) equals a COMM_SELF computation of the
-    same mesh point by point; ghost rows agree with their owners."""
+    same mesh point by point; ghost rows agree with their owners. With no memory for the
+    weights, the average evaluated on the fly equals the stored one (round-off: the sums
+    run in another order)."""
     qdeg, s = 2, 0.08
     mesh, tags = _two_body_mesh(COMM, 10, TRI)
     if COMM.size > 1:
         # Guard the test itself: the partition must cut a body for this to mean anything.
         ghosts = mesh.topology.index_map(mesh.topology.dim).num_ghosts
         assert COMM.allreduce(ghosts, op=MPI.SUM) > 0
-    averager = IntegralAverager(mesh, tags, s, qdeg)
+    averager = IntegralAverager(mesh, tags, s, qdeg, memory_limit=memory_limit)
+    assert averager.stored == (memory_limit > 0)
     result = averager.average(_at_points(mesh, qdeg, _profile(mesh)))
 
     serial_mesh, serial_tags = _two_body_mesh(MPI.COMM_SELF, 10, TRI)
@@ -392,6 +396,8 @@ def test_integral_rejects_bad_input():
     mesh = dmesh.create_unit_square(COMM, 2, 2)
     with pytest.raises(ValueError, match="cutoff: must be > 0"):
         IntegralAverager(mesh, None, 0.1, 2, cutoff=0.0)
+    with pytest.raises(ValueError, match="memory_limit: must be >= 0"):
+        IntegralAverager(mesh, None, 0.1, 2, memory_limit=-1.0)
     partial = dmesh.meshtags(mesh, 2, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int32))
     with pytest.raises(ValueError, match="cells carry no tag"):
         IntegralAverager(mesh, partial, 0.1, 2)

@@ -79,6 +79,8 @@ BAD = [
      "model.length: must be > 0"),
     (GOOD, ["--set", 'model.regularisation="integral"', "--set", "model.length=-0.1"],
      "model.length: must be > 0"),
+    (GOOD, ["--set", 'model.regularisation="integral"', "--set", "model.integral_memory=-1"],
+     "model.integral_memory: must be >= 0 (GB per rank; 0: never stored), got -1"),
     (GOOD, ["--set", 'model.regularisation="peridynamic"'],
      "model.regularisation: must be one of local, gradient, integral"),
     (GOOD, ["--set", "geometry.notch_depth=2.0", "--set", 'geometry.generator="notched_bar"'],

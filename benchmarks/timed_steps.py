@@ -15,7 +15,7 @@ from mpi4py import MPI
 from contactdamage.geometry import build_mesh
 from contactdamage.problem import DamageProblem
 from contactdamage.scene import Scene
-from contactdamage.stepping import RunResult, StepRecord, run_steps
+from contactdamage.stepping import RunResult, Stepper, StepRecord
 
 
 @dataclass
@@ -32,17 +32,22 @@ class TimedSteps:
 def timed_steps(scene: Scene, comm: MPI.Comm,
                 on_step: Callable[[DamageProblem, StepRecord], None] | None = None,
                 profile: cProfile.Profile | None = None) -> TimedSteps:
-    """Build ``scene``'s problem, then run its load steps on the clock (no progress lines;
-    ``on_step`` sees the problem after each converged step; ``profile`` records the load
-    steps alone)."""
+    """Build ``scene``'s problem and its stepper, then run the load steps on the clock (no
+    progress lines; ``on_step`` sees the problem after each converged step; ``profile``
+    records the load steps alone)."""
     problem = DamageProblem(scene, build_mesh(scene.geometry, comm, gdim=scene.dim))
+    # The stepper's set-up (its solvers, the energy forms) is set-up too: off the clock.
+    stepper = Stepper(problem, log=lambda line: None)
     comm.barrier()
     start, cpu = time.perf_counter(), time.process_time()
     if profile is not None:
         profile.enable()
-    result = run_steps(problem, (lambda record: None) if on_step is None else
-                       (lambda record: on_step(problem, record)), log=lambda line: None)
-    if profile is not None:
-        profile.disable()
-    wall = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
-    return TimedSteps(problem, result, wall, time.process_time() - cpu)
+    try:
+        result = stepper.run((lambda record: None) if on_step is None else
+                             (lambda record: on_step(problem, record)))
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+    finally:
+        if profile is not None:
+            profile.disable()
+        stepper.destroy()
+    return TimedSteps(problem, result, comm.allreduce(wall, op=MPI.MAX), cpu)

@@ -278,6 +278,8 @@ class IntegralAverager:
         cutoff: Truncation radius in units of ``s``.
         num_nonzeros: Global number of weights (owned rows of all ranks).
         stored: The weights are held as a matrix (else evaluated in every average).
+        matrix_bytes: What the stored weights take (or would take) on the rank that holds
+            most.
         num_points: Global number of quadrature points.
         coordinates: Physical coordinates of the local+ghost points, shape (n, gdim).
         volumes: Integration volumes of the local+ghost points.
@@ -347,11 +349,21 @@ class IntegralAverager:
         self.num_nonzeros = int(comm.allreduce(int(self._weights.counts[owned].sum()),
                                                op=MPI.SUM))
         # Every rank takes the same choice, so that every rank's average costs alike.
-        self.stored = bool(comm.allreduce(self._weights.matrix_bytes(), op=MPI.MAX)
-                           <= memory_limit * 1e9)
+        self.matrix_bytes = int(comm.allreduce(self._weights.matrix_bytes(), op=MPI.MAX))
+        self.memory_limit = float(memory_limit)
+        self.stored = self.matrix_bytes <= memory_limit * 1e9
         if self.stored:
             self._weights.store()
         self._gathered = np.empty(self.num_points)
+
+    def describe(self) -> str:
+        """One line for the console: the weights, and whether they are stored."""
+        gb = self.matrix_bytes / 1e9
+        if self.stored:
+            return f"integral model: {self.num_nonzeros:.3g} weights, stored ({gb:.3g} GB a rank)"
+        return (f"integral model: {self.num_nonzeros:.3g} weights, evaluated in every average "
+                f"(stored they would take {gb:.3g} GB a rank, over model.integral_memory = "
+                f"{self.memory_limit:g} GB)")
 
     def _point_bodies(self, cell_tags, nq: int) -> np.ndarray:
         """Body id of every local+ghost quadrature point."""

@@ -217,6 +217,8 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
             saved.state.close()
         log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
             f"results in {out_dir}" + (f", continued from step {saved.step}" if saved else ""))
+        if hasattr(problem.regularisation, "describe"):
+            log(problem.regularisation.describe())
         records = stepper.history  # the steps done, should the solver not return
         writer = ResultsWriter(out_dir, problem, records[-1] if saved and records else None)
         start = time.perf_counter() - stepper.elapsed

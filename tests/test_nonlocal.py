@@ -374,6 +374,8 @@ def test_integral_parallel_matches_serial(memory_limit):
         assert COMM.allreduce(ghosts, op=MPI.SUM) > 0
     averager = IntegralAverager(mesh, tags, s, qdeg, memory_limit=memory_limit)
     assert averager.stored == (memory_limit > 0)
+    expected_line = "stored (" if averager.stored else "evaluated in every average (stored they"
+    assert expected_line in averager.describe()
     result = averager.average(_at_points(mesh, qdeg, _profile(mesh)))
 
     serial_mesh, serial_tags = _two_body_mesh(MPI.COMM_SELF, 10, TRI)

@@ -199,7 +199,11 @@ def projection_matrix(slave: tuple, master: tuple, kind: str, key: str = "contac
         M_ss[np.ix_([i, j], [i, j])] += length / 6.0 * np.array([[2.0, 1.0], [1.0, 2.0]])
         lo = np.maximum(min(si, sj), a)
         hi = np.minimum(max(si, sj), b)
-        for f in np.flatnonzero(hi - lo > tol):
+        # Every overlap, however thin: nodes that coincide to rounding (1e-12 m on a gmsh
+        # interface) leave slivers whose weights P needs to reproduce constants to
+        # rounding; without them its rows fell short of 1 by 1e-9, which moved a touching
+        # node 1e-10 m away and out of the first Jacobian's active set.
+        for f in np.flatnonzero(hi > lo):
             q = 0.5 * (lo[f] + hi[f]) + 0.5 * (hi[f] - lo[f]) * GAUSS  # on the slave facet
             w = 0.5 * (hi[f] - lo[f])
             phi_j = (q - si) / (sj - si)

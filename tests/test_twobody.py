@@ -434,6 +434,49 @@ def test_the_touching_node_starts_active(projection):
     problem.destroy()
 
 
+@pytest.mark.parametrize("projection", ["mortar", "lumped_mortar", "nodal"])
+def test_a_matched_interface_starts_closed(projection):
+    """On the eccentric blocks' matched interface every slave node starts touching: its
+    gap is exactly 0, so the first Jacobian holds the upper block. gmsh places the two
+    sides' nodes 1e-12 m apart; the mortar once dropped the slivers of overlap that leaves,
+    its rows fell short of 1 by 9e-10, 78 of the 101 slave nodes at mesh_size 0.005 started
+    1e-10 m open, and the first step took 66 Newton iterations instead of 7."""
+    from contactdamage.scene import load_scene
+
+    s = load_scene("eccentric_blocks", ["geometry.mesh_size=0.005",
+                                        f'contact.1.projection="{projection}"'])
+    problem = DamageProblem(s, build_mesh(s.geometry, MPI.COMM_WORLD, gdim=2))
+    gap = problem.pairing.nodal()["gap"]
+    comm = problem.comm
+    assert comm.allreduce(len(gap), op=MPI.SUM) == 101
+    assert comm.allreduce(float(np.max(np.abs(gap), initial=0.0)), op=MPI.MAX) == 0.0
+    problem.destroy()
+
+
+def test_mortar_rows_reproduce_constants_on_nearly_coincident_nodes():
+    """P of a straight interface whose two sides' nodes differ by 1e-12 m: each row sums
+    to 1 and a linear field is reproduced, to rounding (1e-14; the dropped slivers of
+    overlap once left 1e-9)."""
+    from contactdamage.pairing import projection_matrix
+
+    rng = np.random.default_rng(5)
+    xm = np.linspace(0.0, 1.0, 41)
+    xs = xm[8:33] + rng.uniform(-1e-12, 1e-12, 25)
+    xs[0], xs[-1] = xm[8], xm[32]
+
+    def side(x, first):
+        nodes = np.column_stack((np.arange(len(x) - 1), np.arange(1, len(x)))) + first
+        points = np.stack((np.column_stack((x[:-1], np.full(len(x) - 1, 0.5))),
+                           np.column_stack((x[1:], np.full(len(x) - 1, 0.5)))), axis=1)
+        return nodes, points
+
+    for kind in ("mortar", "lumped_mortar"):
+        _, _, P = projection_matrix(side(xs, 100), side(xm, 0), kind)
+        assert np.abs(P.sum(axis=1) - 1.0).max() < 1e-14
+        if kind == "mortar":
+            assert np.abs(P @ xm - xs).max() < 1e-14
+
+
 def test_curved_slave_jacobian_matches_finite_differences():
     """The coupled Jacobian with a curved slave (the arc on the block, coarse mesh) against
     central differences, the cylinder pushed 0.1 mm into the block (about 9 arc nodes in

@@ -9,7 +9,7 @@ points, sorted into a grid of square bins, and one row sum per row point. It can
 * store the weights as a CSR matrix (:meth:`GaussianWeights.store`): 12 bytes a weight,
   filled block by block, so the peak of the build is the matrix plus one block;
 * apply them without storing them (:meth:`GaussianWeights.apply`): each call recomputes
-  the weights tile by tile, about 7 times the cost of the stored product, for meshes
+  the weights tile by tile, 3 to 7 times the cost of the stored product, for meshes
   whose weights do not fit in memory (at a fixed ``s`` their number grows as the square
   of the point count).
 

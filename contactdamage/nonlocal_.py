@@ -263,7 +263,7 @@ class IntegralAverager:
     Memory: at a fixed ``s`` the number of weights grows as the square of the point count.
     They are stored (one CSR matrix, 12 bytes a weight) while that fits in
     ``memory_limit``; beyond, each :meth:`average` evaluates them again tile by tile
-    (:mod:`contactdamage.gaussian_weights`), in memory linear in the point count and about 7
+    (:mod:`contactdamage.gaussian_weights`), in memory linear in the point count and 3 to 7
     times the time of the stored product.
 
     Parallel design: the coordinates, volumes and bodies of all owned points of all ranks

@@ -41,7 +41,8 @@ def _peak_gb() -> float:
 
 
 def averager(size: float, memory: float | None) -> dict:
-    """Build one averager on the notched bar's mesh; ``memory=None``: the old signature."""
+    """Build one averager on the notched bar's mesh (``memory``: its ``memory_limit``, not
+    passed to a checkout whose averager has none, the baseline's)."""
     import inspect
 
     import numpy as np
@@ -116,7 +117,7 @@ def main() -> None:
     rows = []
     for size in sizes:
         # On the fly first: it gives the number of weights, which says what else fits.
-        first = _child({"what": "averager", "size": size, "memory": 0.0}, None,
+        first = _child({"what": "averager", "size": size, "memory": MODES["on the fly"]}, None,
                        {"code": "this checkout", "mode": "on the fly"})
         rows.append(first)
         weights = first.get("weights", 0)
@@ -127,7 +128,8 @@ def main() -> None:
             if needs > MACHINE_GB:
                 rows.append({**row, "note": f"not run: about {needs:.0f} GB"})
                 continue
-            rows.append(_child({"what": "averager", "size": size, "memory": 1e3}, path, row))
+            case = {"what": "averager", "size": size, "memory": MODES["stored"]}
+            rows.append(_child(case, path, row))
     for size in RUN_SIZES[:len(sizes)]:
         for mode, memory in MODES.items():
             rows.append(_child({"what": "run", "size": size, "memory": memory}, None,

@@ -78,8 +78,8 @@ class GaussianWeights:
         self.length = float(length)
         self.radius = float(cutoff) * self.length
         self._exponent = -0.5 / self.length**2
-        self.split = 1
-        self._tiles = list(self._make_tiles(np.asarray(row_bodies), np.asarray(column_bodies)))
+        self.split, self._order, self._tiles = self._make_tiles(np.asarray(row_bodies),
+                                                                np.asarray(column_bodies))
         m = self.rows.shape[0]
         self.counts = np.zeros(m, dtype=np.int64)
         self.row_sums = np.zeros(m)
@@ -87,19 +87,23 @@ class GaussianWeights:
             self.counts[r] = inside.sum(axis=1)
             self.row_sums[r] = w @ self.volumes[cols]
         self.num_weights = int(self.counts.sum())
+        # 1 / row sum, 0 for a row point without weights.
+        self._scale = np.zeros(m)
+        np.divide(1.0, self.row_sums, out=self._scale, where=self.row_sums > 0)
         # The order in which the blocks visit the rows (rows without weights last): the
         # stored matrix's row order, so that each block fills one contiguous run of it.
-        visited = np.concatenate([rows for rows, runs in self._tiles if runs] or [[]])
+        visited = np.concatenate([rows for rows, runs in self._tiles if runs]
+                                 or [np.zeros(0, dtype=np.int64)])
         self._row_order = np.concatenate((visited, np.setdiff1d(np.arange(m), visited)))
-        self._row_order = self._row_order.astype(np.int64)
         self._stored = None
 
-    def _make_tiles(self, row_bodies: np.ndarray, column_bodies: np.ndarray) -> Iterator:
-        """(row ids, column runs) of every occupied row bin."""
+    def _make_tiles(self, row_bodies: np.ndarray, column_bodies: np.ndarray) -> tuple:
+        """The bins per radius, the columns' order by (body, bin), and the tiles: (row ids,
+        column runs in that order) of every occupied row bin."""
         columns, radius = self.columns, self.radius
         n, gdim = columns.shape
         if n == 0 or self.rows.shape[0] == 0:
-            return
+            return 1, np.zeros(0, dtype=np.int64), []
         lower = columns.min(axis=0)
         extent = columns.max(axis=0) - lower
         # Bins of radius / split, split from the mean spacing so that a bin holds some points.
@@ -108,7 +112,6 @@ class GaussianWeights:
         if spread.size:
             wanted = (np.prod(spread) / n * _POINTS_PER_BIN) ** (1.0 / spread.size)
             split = int(np.clip(np.floor(radius / wanted), 1, _MAX_SPLIT))
-        self.split = split
         size = radius / split
         shape = np.floor(extent / size).astype(np.int64) + 1
         bodies, column_body_ids = np.unique(column_bodies, return_inverse=True)
@@ -119,8 +122,8 @@ class GaussianWeights:
             return np.ravel_multi_index((body_ids, *cells.T), full_shape)
 
         column_keys = keys(columns, column_body_ids)
-        self._order = np.argsort(column_keys, kind="stable")
-        sorted_keys = column_keys[self._order]
+        order = np.argsort(column_keys, kind="stable")
+        sorted_keys = column_keys[order]
 
         # Row points of a body that no column point has get no weights (and no tile).
         position = np.minimum(np.searchsorted(bodies, row_bodies), bodies.size - 1)
@@ -132,6 +135,7 @@ class GaussianWeights:
         # Neighbour bins: every offset along the leading axes, one run along the last one.
         offsets = np.array(list(np.ndindex(*[2 * split + 1] * (gdim - 1))), dtype=np.int64)
         offsets = offsets.reshape(-1, gdim - 1) - split
+        tiles = []
         for key, group in zip(unique_keys, groups, strict=True):
             body, *cell = np.unravel_index(key, full_shape)
             lead = np.asarray(cell[:-1], dtype=np.int64) + offsets
@@ -143,7 +147,8 @@ class GaussianWeights:
             k1 = np.ravel_multi_index((body_ids, *lead.T, high), full_shape)
             a = np.searchsorted(sorted_keys, k0, side="left")
             b = np.searchsorted(sorted_keys, k1, side="right")
-            yield group, [(i, j) for i, j in zip(a, b, strict=True) if j > i]
+            tiles.append((group, [(i, j) for i, j in zip(a, b, strict=True) if j > i]))
+        return split, order, tiles
 
     def _blocks(self) -> Iterator:
         """(row ids, column ids, weights w_ij, inside mask) block by block, rows in
@@ -165,12 +170,6 @@ class GaussianWeights:
                 w = np.exp(self._exponent * d2)
                 w *= inside
                 yield r, cols, w, inside
-
-    def _normaliser(self) -> np.ndarray:
-        """1 / row sum, 0 for a row point without weights."""
-        out = np.zeros_like(self.row_sums)
-        np.divide(1.0, self.row_sums, out=out, where=self.row_sums > 0)
-        return out
 
     def _index_type(self) -> type:
         fits = max(self.num_weights, self.columns.shape[0]) < 2**31
@@ -194,7 +193,7 @@ class GaussianWeights:
         np.cumsum(self.counts[self._row_order], out=indptr[1:])
         indices = np.empty(self.num_weights, dtype=index)
         data = np.empty(self.num_weights)
-        scale = self._normaliser()
+        scale = self._scale
         start = 0
         for r, cols, w, inside in self._blocks():
             w *= self.volumes[cols][None, :]
@@ -236,4 +235,4 @@ class GaussianWeights:
         weighted = self.volumes * values
         for r, cols, w, _ in self._blocks():
             out[r] = w @ weighted[cols]
-        return out * self._normaliser()
+        return out * self._scale

@@ -440,15 +440,16 @@ def test_a_matched_interface_starts_closed(projection):
     gap is exactly 0, so the first Jacobian holds the upper block. gmsh places the two
     sides' nodes 1e-12 m apart; the mortar once dropped the slivers of overlap that leaves,
     its rows fell short of 1 by 9e-10, 78 of the 101 slave nodes at mesh_size 0.005 started
-    1e-10 m open, and the first step took 66 Newton iterations instead of 7."""
+    1e-10 m open, and the first step took 66 Newton iterations instead of 7. At 0.0125 (this
+    test's mesh, cheap) the old mortar left 11 of the 41 open."""
     from contactdamage.scene import load_scene
 
-    s = load_scene("eccentric_blocks", ["geometry.mesh_size=0.005",
+    s = load_scene("eccentric_blocks", ["geometry.mesh_size=0.0125",
                                         f'contact.1.projection="{projection}"'])
     problem = DamageProblem(s, build_mesh(s.geometry, MPI.COMM_WORLD, gdim=2))
     gap = problem.pairing.nodal()["gap"]
     comm = problem.comm
-    assert comm.allreduce(len(gap), op=MPI.SUM) == 101
+    assert comm.allreduce(len(gap), op=MPI.SUM) == 41
     assert comm.allreduce(float(np.max(np.abs(gap), initial=0.0)), op=MPI.MAX) == 0.0
     problem.destroy()
 

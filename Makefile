@@ -101,7 +101,8 @@ bench: setup
 	$(PY) benchmarks/pareto_mindlin.py
 	$(PY) benchmarks/pareto_brazilian.py
 	$(PY) benchmarks/integral_memory.py  # the committed table also ran --baseline (a worktree of 0806345)
-	$(PY) benchmarks/scaling.py  # about 45 minutes
+	$(PY) benchmarks/scaling.py --solvers MUMPS MUMPS-refactor BoomerAMG-defaults  # 45 minutes
+	$(PY) benchmarks/scaling.py --solvers MUMPS BoomerAMG --name scaling_amg  # 25 minutes
 
 # Akantu 5.0.7 side by side on its Hertz meshes (benchmarks/results/peer_hertz.*, about
 # 8 minutes), then on the Hertz Pareto chart. The peer runs in a venv of its own

@@ -10,18 +10,24 @@ is its own:
   few contact dofs (exact low-rank updates, ``solver.kept_rank``, docs/solver.md);
 * ``MUMPS-refactor``: ``solver.kept_rank = 0``, a factorisation per Newton iteration (the
   baseline of the updates, in the same run);
-* ``BoomerAMG``: ``solver.linear_solver = "gamg"`` with the PETSc options
-  ``-cd_pc_type hypre -cd_ksp_rtol 1e-8``: GMRES on hypre's BoomerAMG, to 1e-8 relative.
+* ``BoomerAMG``: ``solver.linear_solver = "amg"``: GMRES on hypre's BoomerAMG with HMIS
+  coarsening, extended+i interpolation (4 entries a row) and one level of aggressive
+  coarsening, to 1e-8 relative (``linear.AMG_OPTIONS``);
+* ``BoomerAMG-defaults``: ``solver.linear_solver = "gamg"`` with the PETSc options
+  ``-cd_pc_type hypre -cd_ksp_rtol 1e-8``: hypre's own defaults (Falgout coarsening,
+  classical interpolation), as measured before ``"amg"`` existed.
   (GAMG itself, and ML, took more time at 1.3e4 and 9e4 dofs; GAMG with the rigid-body
   near-nullspace more iterations than without: docs/solver.md.)
 
 Each row: dofs, Newton iterations, wall time, CPU seconds (all ranks, the interpreter's
 start-up included), peak resident memory (all ranks, each rank's 0.2 GB of libraries
 included) and per dof. The markdown fits ``time ~ dofs^p`` (and the time per Newton
-iteration) over the sizes of 5e4 dofs and more and gives the 2-rank speed-up. Writes
-``benchmarks/results/scaling.{csv,md,png}``; not a test.
+iteration) over the sizes of 5e4 dofs and more, the 2-rank speed-up and each solver's
+time over MUMPS's. Writes ``benchmarks/results/<name>.{csv,md,png}`` (``--name``, default
+``scaling``); not a test.
 
     python benchmarks/scaling.py [--quick] [--ranks 1 2] [--solvers MUMPS BoomerAMG]
+                                 [--sizes H ...] [--name N]
 """
 
 import argparse
@@ -42,7 +48,9 @@ SIZES = (1.25e-4, 4.5e-5, 2.25e-5, 1.2e-5)  # element size at the contact (m)
 SOLVERS = {
     "MUMPS": ([], {}),
     "MUMPS-refactor": (["solver.kept_rank=0"], {}),
-    "BoomerAMG": (['solver.linear_solver="gamg"'], {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
+    "BoomerAMG": (['solver.linear_solver="amg"'], {}),
+    "BoomerAMG-defaults": (['solver.linear_solver="gamg"'],
+                           {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
 }
 # Open MPI refuses root and more ranks than cores unless told (harmless otherwise).
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
@@ -97,6 +105,9 @@ def main() -> None:
     parser.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
     parser.add_argument("--table", type=Path, default=Path(__file__).parent / "results")
+    parser.add_argument("--name", default="scaling", help="the results' file stem")
+    parser.add_argument("--sizes", type=float, nargs="+", help="element sizes at the contact "
+                        "(m; default: the four of SIZES, or two with --quick)")
     parser.add_argument("--replot", action="store_true",
                         help="the table and chart again from the CSV of an earlier run")
     parser.add_argument("--one", nargs=2, metavar=("SIZE", "SOLVER"), help=argparse.SUPPRESS)
@@ -105,11 +116,11 @@ def main() -> None:
         one(float(args.one[0]), args.one[1])
         return
     if args.replot:
-        with open(args.table / "scaling.csv", newline="") as f:
+        with open(args.table / f"{args.name}.csv", newline="") as f:
             write([{k: v if k == "solver" else json.loads(v.lower()) for k, v in row.items()}
-                   for row in csv.DictReader(f)], args.table)
+                   for row in csv.DictReader(f)], args.table, args.name)
         return
-    sizes = SIZES[:2] if args.quick else SIZES
+    sizes = args.sizes or (SIZES[:2] if args.quick else SIZES)
     env = {**os.environ, **MPI_ENV}
     rows = []
     for size in sizes:
@@ -126,10 +137,10 @@ def main() -> None:
                 row = json.loads(done.stdout.strip().splitlines()[-1])
                 rows.append(row)
                 print(row, flush=True)
-    write(rows, args.table)
+    write(rows, args.table, args.name)
 
 
-def write(rows: list[dict], folder: Path) -> None:
+def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
     """The table, the fitted exponents, the speed-ups and the chart."""
     import matplotlib
 
@@ -139,7 +150,7 @@ def write(rows: list[dict], folder: Path) -> None:
     from contactdamage.post.tables import markdown, write_csv
 
     folder.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, folder / "scaling.csv")
+    write_csv(rows, folder / f"{name}.csv")
     serial = {(r["solver"], r["fine_size"]): r for r in rows if r["ranks"] == 1}
     for r in rows:
         base = serial.get((r["solver"], r["fine_size"]))
@@ -156,14 +167,17 @@ def write(rows: list[dict], folder: Path) -> None:
         "speedup": ("speed-up", ".2f"), "rss_GB": ("memory (GB)", ".2f"),
         "kB_per_dof": ("kB / dof", ".2f"), "force_N": ("contact force (N)", ".6e"),
         "converged": ("converged", "")})
-    refactor = {(r["ranks"], r["fine_size"]): r for r in rows if r["solver"] == "MUMPS-refactor"}
-    updated = [(r, refactor[r["ranks"], r["fine_size"]]) for r in rows
-               if r["solver"] == "MUMPS" and (r["ranks"], r["fine_size"]) in refactor]
-    if updated:
-        lines += ["", "The exact low-rank updates: wall time of MUMPS-refactor (a factorisation "
-                  "per Newton iteration) over MUMPS (the default), the same ranks and size:", ""]
-        lines += [f"- {r['dofs']} dofs, {r['ranks']} rank(s): {base['wall_s'] / r['wall_s']:.2f}"
-                  for r, base in updated]
+    direct = {(r["ranks"], r["fine_size"]): r for r in rows if r["solver"] == "MUMPS"}
+    for solver, what in (("MUMPS-refactor", "a factorisation per Newton iteration: the exact "
+                          "low-rank updates' baseline"), ("BoomerAMG", 'solver.linear_solver = '
+                          '"amg"'), ("BoomerAMG-defaults", "hypre's defaults")):
+        pairs = [(r, direct[r["ranks"], r["fine_size"]]) for r in rows
+                 if r["solver"] == solver and (r["ranks"], r["fine_size"]) in direct]
+        if pairs:
+            lines += ["", f"Wall time of {solver} ({what}) over MUMPS (the default), the same "
+                      "ranks and size:", ""]
+            lines += [f"- {r['dofs']} dofs, {r['ranks']} rank(s): "
+                      f"{r['wall_s'] / base['wall_s']:.2f}" for r, base in pairs]
     lines += ["", "Fitted exponent p of time ~ dofs^p over the sizes of 5e4 dofs and more:", ""]
     fig, ax = plt.subplots(figsize=(6.5, 4.6), constrained_layout=True)
     for key in dict.fromkeys((r["solver"], r["ranks"]) for r in rows):
@@ -179,8 +193,8 @@ def write(rows: list[dict], folder: Path) -> None:
            title="Hertz (Nitsche, elastic): time against size")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.savefig(folder / "scaling.png", dpi=110)
-    (folder / "scaling.md").write_text("\n".join(lines) + "\n")
+    fig.savefig(folder / f"{name}.png", dpi=110)
+    (folder / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
 

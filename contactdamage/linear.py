@@ -72,8 +72,25 @@ UPDATE_RTOL = 1e-10
 UPDATE_REFINEMENTS = 2
 
 
+# hypre's BoomerAMG with the coarsening and interpolation meant for it at scale: HMIS
+# coarsening, extended+i interpolation truncated to 4 entries a row, one level of aggressive
+# coarsening. On Hertz (2D, Nitsche) from 1.3e4 to 3.6e5 dofs GMRES takes 18-20 iterations a
+# Newton solve at every size, and the run's time grows as dofs^1.14 up to 1.25e6 dofs
+# (benchmarks/results/scaling_amg.md). hypre's defaults (Falgout coarsening, classical
+# interpolation) need half the iterations but cost 54 ms a V-cycle at 9.2e4 dofs against 14,
+# and 0.29 s a set-up against 0.13: 20.5 s of KSP time in the run against 11.2 s.
+AMG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 200, "ksp_rtol": 1e-8,
+               "pc_type": "hypre", "pc_hypre_type": "boomeramg",
+               "pc_hypre_boomeramg_coarsen_type": "HMIS",
+               "pc_hypre_boomeramg_interp_type": "ext+i",
+               "pc_hypre_boomeramg_P_max": 4, "pc_hypre_boomeramg_agg_nl": 1}
+ITERATIVE = ("gamg", "amg")
+
+
 def direct_options(kind: str) -> dict:
     """PETSc options of the linear solver ``kind`` (``solver.linear_solver``)."""
+    if kind == "amg":
+        return dict(AMG_OPTIONS)
     if kind == "gamg":
         # GMRES, not CG: the contact terms leave GAMG's smoothed preconditioner indefinite
         # on fine meshes (CG stopped with DIVERGED_INDEFINITE_PC on Hertz at 9e4 dofs), and
@@ -492,7 +509,7 @@ def configure(ksp: PETSc.KSP, prefix: str, scene) -> KeptFactorisation | None:
         is.
     """
     solver = scene.solver
-    if solver.linear_solver == "gamg":
+    if solver.linear_solver in ITERATIVE:
         return None
     if PETSc.Options().hasName(prefix + "ksp_type"):
         return None

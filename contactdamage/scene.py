@@ -355,7 +355,7 @@ DIAGONALS = ("left", "right", "alternate")
 HYPOTHESES = ("plane_stress", "plane_strain", "3d")
 REGULARISATIONS = ("local", "gradient", "integral")
 LOAD_KINDS = ("displacement", "pressure", "none")
-LINEAR_SOLVERS = ("mumps", "lu", "gamg")
+LINEAR_SOLVERS = ("mumps", "lu", "gamg", "amg")
 PRESETS = {"compression": mazars.COMPRESSION, "tension": mazars.TENSION}
 
 

@@ -231,15 +231,17 @@ def test_hertz_cylinder_on_plane(method):
             assert errors[name] == pytest.approx(serial[name], abs=1e-9), name
 
 
-def test_gamg_gives_the_direct_solution():
-    """``solver.linear_solver = "gamg"`` (GMRES on smoothed-aggregation AMG) reaches the
-    solution MUMPS does: the last Newton step of each converges quadratically, far past the
-    residual tolerance, so the errors against Hertz agree to rounding (measured: 4e-16;
-    1e-9 allowed). CG, as before, stopped with an indefinite preconditioner once the contact
-    terms entered at 9e4 dofs (docs/solver.md)."""
+@pytest.mark.parametrize("kind", ["gamg", "amg"])
+def test_amg_gives_the_direct_solution(kind):
+    """``solver.linear_solver = "gamg"`` (GMRES on smoothed-aggregation AMG) and ``"amg"``
+    (GMRES on hypre's BoomerAMG, to 1e-8 relative) reach the solution MUMPS does: the last
+    Newton step of each converges quadratically, far past the residual tolerance, so the
+    errors against Hertz agree to rounding (measured: 4e-16 with GAMG, 1.3e-12 with
+    BoomerAMG; 1e-9 allowed). CG, as before, stopped with an indefinite preconditioner once
+    the contact terms entered at 9e4 dofs (docs/solver.md)."""
     direct = hertz_study.errors(solved(load_scene("hertz", QUIET)))
     amg = hertz_study.errors(solved(load_scene("hertz",
-                                               ['solver.linear_solver="gamg"'] + QUIET)))
+                                               [f'solver.linear_solver="{kind}"'] + QUIET)))
     for name, value in direct.items():
         assert amg[name] == pytest.approx(value, abs=1e-9), name
 

@@ -2,8 +2,9 @@
 and 2 ranks.
 
 The built-in ``hertz`` scene (Nitsche, elastic cylinder on a rigid plane, 4 load steps) is
-refined at the contact (``geometry.fine_size``) and run as a user runs it (meshing
-included; fields and plots off), each case in a process of its own so that its peak memory
+refined at the contact (``geometry.fine_size``) and run as a user runs it a second time
+(its mesh read from the mesh cache, which a serial build of each size fills first and
+times; fields and plots off), each case in a process of its own so that its peak memory
 is its own:
 
 * ``MUMPS``: the default: an LU factorisation, kept while the Jacobian changes only in a
@@ -91,6 +92,21 @@ def one(size: float, solver: str) -> None:
                           "converged": summary["converged"]}), flush=True)
 
 
+def mesh(size: float) -> None:
+    """Build the case's mesh in this process, serially, so that it is in the mesh cache for
+    the timed runs; prints the seconds gmsh took and whether it was cached already."""
+    from mpi4py import MPI
+
+    from contactdamage.geometry import build_mesh
+    from contactdamage.scene import load_scene
+
+    start = time.perf_counter()
+    data = build_mesh(load_scene("hertz", [f"geometry.fine_size={size}"]).geometry,
+                      MPI.COMM_SELF)
+    print(json.dumps({"fine_size": size, "mesh_s": time.perf_counter() - start,
+                      "was_cached": data.cached is not None}), flush=True)
+
+
 def exponent(rows: list[dict], key: str) -> float:
     """The least-squares slope of log(key) against log(dofs) over ``rows``."""
     if len(rows) < 2:
@@ -111,9 +127,13 @@ def main() -> None:
     parser.add_argument("--replot", action="store_true",
                         help="the table and chart again from the CSV of an earlier run")
     parser.add_argument("--one", nargs=2, metavar=("SIZE", "SOLVER"), help=argparse.SUPPRESS)
+    parser.add_argument("--mesh", type=float, metavar="SIZE", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
         one(float(args.one[0]), args.one[1])
+        return
+    if args.mesh:
+        mesh(args.mesh)
         return
     if args.replot:
         with open(args.table / f"{args.name}.csv", newline="") as f:
@@ -123,6 +143,14 @@ def main() -> None:
     sizes = args.sizes or (SIZES[:2] if args.quick else SIZES)
     env = {**os.environ, **MPI_ENV}
     rows = []
+    # The meshes first, into the mesh cache (geometry.cache_path): the timed runs read them
+    # (gmsh meshes on one rank, however many the run has).
+    meshing = {}
+    for size in sizes:
+        done = subprocess.run([sys.executable, __file__, "--mesh", str(size)],
+                              capture_output=True, text=True, env=env, check=True)
+        meshing[size] = json.loads(done.stdout.strip().splitlines()[-1])
+        print(meshing[size], flush=True)
     for size in sizes:
         for solver in args.solvers:
             for ranks in args.ranks:
@@ -135,6 +163,7 @@ def main() -> None:
                           f"{done.stderr[-2000:]}", flush=True)
                     continue
                 row = json.loads(done.stdout.strip().splitlines()[-1])
+                row["gmsh_s"] = meshing[size]["mesh_s"]
                 rows.append(row)
                 print(row, flush=True)
     write(rows, args.table, args.name)
@@ -156,14 +185,20 @@ def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
         base = serial.get((r["solver"], r["fine_size"]))
         r["speedup"] = base["wall_s"] / r["wall_s"] if base else math.nan
         r["per_newton_s"] = r["wall_s"] / r["newton"]
+    cached = "gmsh_s" in rows[0]
     lines = ["# Hertz from 1e4 to 1e6 dofs: time and memory", "",
-             "`benchmarks/scaling.py`, one process per case (meshing, set-up and the 4 load "
-             "steps; fields and plots off). CPU: user + system seconds summed over the ranks; "
-             "memory: peak resident set summed over the ranks. Speed-up: the serial wall "
-             "time of the same case over this one's.", ""]
+             "`benchmarks/scaling.py`, one process per case (" + (
+                 "the mesh read from the mesh cache, which a serial build of each mesh filled "
+                 "before the timed runs; mesh: the seconds of that build, gmsh's meshing "
+                 "included unless the cache held the mesh already), " if cached else
+                 "meshing, ") +
+             "set-up and the 4 load steps; fields and plots off). CPU: user + system seconds "
+             "summed over the ranks; memory: peak resident set summed over the ranks. "
+             "Speed-up: the serial wall time of the same case over this one's.", ""]
     lines += markdown(rows, {
         "solver": ("solver", ""), "ranks": ("ranks", "d"), "dofs": ("dofs", "d"),
-        "newton": ("Newton", "d"), "wall_s": ("wall (s)", ".1f"), "cpu_s": ("CPU (s)", ".1f"),
+        "newton": ("Newton", "d"), **({"gmsh_s": ("mesh (s)", ".1f")} if cached else {}),
+        "wall_s": ("wall (s)", ".1f"), "cpu_s": ("CPU (s)", ".1f"),
         "speedup": ("speed-up", ".2f"), "rss_GB": ("memory (GB)", ".2f"),
         "kB_per_dof": ("kB / dof", ".2f"), "force_N": ("contact force (N)", ".6e"),
         "converged": ("converged", "")})

@@ -3,11 +3,19 @@
 Every builder names its physical groups: cell groups are bodies (the keys of the scene's
 ``[materials]``), facet groups are boundaries that supports, loads and contact pairs refer to.
 The gmsh model is built on rank 0 only and distributed by ``gmshio.model_to_mesh`` (through
-:mod:`compat`).
+:mod:`compat`). A built-in mesh of :data:`CACHE_MIN_NODES` nodes or more is kept in a cache
+(a binary ``.msh`` per geometry; the environment variable ``CONTACTDAMAGE_MESH_CACHE`` names
+the folder, ``off`` turns it off): gmsh takes 30-50 s to mesh Hertz at 1.25e6 dofs and
+0.14 s to read it back, the same nodes and cells to the bit.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
+import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +37,7 @@ class MeshData:
         facet_tags: Boundary tags of the facets.
         bodies: Body name -> cell tag value.
         boundaries: Boundary name -> facet tag value.
+        cached: The cache file the mesh was read from (None: built, or a scene's file).
     """
 
     mesh: object
@@ -36,6 +45,7 @@ class MeshData:
     facet_tags: object
     bodies: dict[str, int]
     boundaries: dict[str, int]
+    cached: Path | None = None
 
 
 def _physical_group(gmsh, dim: int, entities: list[int], tag: int, name: str) -> None:
@@ -409,27 +419,85 @@ def _physical_names(gmsh) -> tuple[dict[str, int], dict[str, int]]:
     return bodies, boundaries
 
 
+# Built-in meshes with at least this many nodes are cached (about 9e4 dofs in 2D, where gmsh
+# takes a few seconds); smaller ones are meshed again, faster than a file is looked up.
+CACHE_MIN_NODES = 40_000
+log = logging.getLogger(__name__)
+
+
+def cache_path(g: Geometry) -> Path | None:
+    """Where the built-in mesh of ``g`` is cached (None: the cache is off, or ``g`` reads a
+    file). The name hashes every geometry field, the gmsh version and this module's source,
+    so a change to any of them meshes anew."""
+    import gmsh
+
+    folder = os.environ.get("CONTACTDAMAGE_MESH_CACHE")
+    if g.generator == "file" or (folder or "").lower() in ("off", "0", "false", "no"):
+        return None
+    if not folder:
+        base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+        folder = Path(base) / "contactdamage" / "meshes"
+    key = hashlib.sha256(json.dumps(dataclasses.asdict(g), sort_keys=True, default=str).encode())
+    key.update(gmsh.__version__.encode())
+    key.update(Path(__file__).read_bytes())
+    return Path(folder) / f"{g.generator}-{key.hexdigest()[:24]}.msh"
+
+
+def _build_or_read(gmsh, g: Geometry) -> Path | None:
+    """The built-in mesh of ``g`` in the current gmsh model: read from the cache (returns
+    its file), or built and, if large, written there (atomically: a killed run leaves no
+    partial file in its place)."""
+    path = cache_path(g)
+    if path is not None and path.is_file():
+        try:
+            gmsh.open(str(path))
+            log.info("mesh read from the cache: %s", path)
+            return path
+        except Exception:  # unreadable (another gmsh, a damaged file): mesh again, in a
+            gmsh.finalize()  # fresh gmsh (a failed open leaves it unable to mesh)
+            _start(gmsh)
+    BUILDERS[g.generator](gmsh, g)
+    if path is None or len(gmsh.model.mesh.getNodes()[0]) < CACHE_MIN_NODES:
+        return None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.msh")
+        gmsh.option.setNumber("Mesh.Binary", 1)  # coordinates to the bit
+        gmsh.write(str(partial))
+        gmsh.option.setNumber("Mesh.Binary", 0)
+        os.replace(partial, path)
+    except Exception as err:  # gmsh raises a bare Exception
+        log.warning("mesh cache not written (%s): %s", path.parent, err)
+    return None
+
+
+def _start(gmsh) -> None:
+    gmsh.initialize(["-noenv"], readConfigFiles=False)
+    gmsh.option.setNumber("General.Terminal", 0)
+    gmsh.model.add("scene")
+
+
 def _generate(gmsh, g: Geometry):
     """Initialise gmsh and build (or open) the scene's model, meshed.
 
     Returns:
-        ``(names, error)``: the physical names (bodies, boundaries), or ``(None, (key,
-        reason))`` for a SceneError; gmsh is left initialised either way.
+        ``(names, error, cached)``: the physical names (bodies, boundaries), or ``(None,
+        (key, reason), None)`` for a SceneError; and the cache file the mesh was read from
+        (or None). gmsh is left initialised either way.
     """
-    gmsh.initialize(["-noenv"], readConfigFiles=False)
-    gmsh.option.setNumber("General.Terminal", 0)
-    gmsh.model.add("scene")
+    _start(gmsh)
     try:
+        cached = None
         if g.generator == "file":
             gmsh.open(g.path)
         else:
-            BUILDERS[g.generator](gmsh, g)
+            cached = _build_or_read(gmsh, g)
         names = _physical_names(gmsh)
     except Exception as err:  # gmsh reports every failure as a bare Exception
-        return None, ("geometry", f"gmsh failed: {err}")
+        return None, ("geometry", f"gmsh failed: {err}"), None
     if not names[0]:
-        return None, ("geometry.path", "the mesh has no physical group of cells (bodies)")
-    return names, None
+        return None, ("geometry.path", "the mesh has no physical group of cells (bodies)"), None
+    return names, None, cached
 
 
 def write_msh(g: Geometry, path: Path) -> None:
@@ -444,7 +512,7 @@ def write_msh(g: Geometry, path: Path) -> None:
     import gmsh
 
     try:
-        _, error = _generate(gmsh, g)
+        _, error, _ = _generate(gmsh, g)
         if error is None:
             path.parent.mkdir(parents=True, exist_ok=True)
             gmsh.write(str(path))
@@ -465,7 +533,7 @@ def check_names(scene) -> None:
     import gmsh
 
     try:
-        names, error = _generate(gmsh, scene.geometry)
+        names, error, _ = _generate(gmsh, scene.geometry)
         nodes = gmsh.model.mesh.getNodes()[1].reshape(-1, 3) if error is None else None
     finally:
         gmsh.finalize()
@@ -511,11 +579,10 @@ def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
     """
     import gmsh
 
-    names = None
-    error = None
+    names = error = cached = None
     if comm.rank == 0:
-        names, error = _generate(gmsh, g)
-    names, error = comm.bcast((names, error), root=0)
+        names, error, cached = _generate(gmsh, g)
+    names, error, cached = comm.bcast((names, error, cached), root=0)
     if error is not None:
         if comm.rank == 0:
             gmsh.finalize()
@@ -526,4 +593,4 @@ def build_mesh(g: Geometry, comm: MPI.Comm, gdim: int = 2) -> MeshData:
         if comm.rank == 0:
             gmsh.finalize()
     mesh.topology.create_connectivity(mesh.topology.dim - 1, mesh.topology.dim)
-    return MeshData(mesh, cell_tags, facet_tags, names[0], names[1])
+    return MeshData(mesh, cell_tags, facet_tags, names[0], names[1], cached)

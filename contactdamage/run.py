@@ -198,6 +198,8 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
 
     with ResultsFolder.claim(out_dir, comm) as folder:
         mesh_data = build_mesh(scene.geometry, comm, gdim=scene.dim)
+        if mesh_data.cached is not None:
+            log(f"mesh read from the cache: {mesh_data.cached}")
         if stop is not None:
             stop.rearm()
         problem = DamageProblem(scene, mesh_data)

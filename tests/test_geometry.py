@@ -9,6 +9,7 @@ uniform stress on both orientations. The same tests run serially and under ``mpi
 """
 
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -206,3 +207,50 @@ def test_two_blocks_contact_patch_test_on_both_orientations(interface):
         assert problem.pairing.force() == pytest.approx(PRESSURE, rel=1e-10)
         stresses.append(COMM.allreduce(float(np.mean(sigma[:, 1])), op=MPI.SUM) / COMM.size)
     assert stresses[0] == pytest.approx(stresses[1], rel=1e-10)
+
+
+def _mesh_arrays(data):
+    """The local nodes, cells and tags of a mesh, to compare two builds of it."""
+    topology = data.mesh.topology
+    cells = topology.connectivity(topology.dim, 0).array
+    return (data.mesh.geometry.x.copy(), cells.copy(), data.cell_tags.values.copy(),
+            data.facet_tags.indices.copy(), data.facet_tags.values.copy())
+
+
+def test_a_cached_mesh_is_the_built_one(tmp_path, monkeypatch):
+    """The mesh cache (geometry.cache_path) gives back the mesh gmsh built, to the bit: the
+    same nodes, cells and tags on every rank, the same physical names. The cache is written
+    once, by rank 0; a damaged file in it is meshed again and replaced; ``off`` writes
+    nothing."""
+    from contactdamage import geometry
+
+    folder = MPI.COMM_WORLD.bcast(str(tmp_path), root=0)
+    monkeypatch.setenv("CONTACTDAMAGE_MESH_CACHE", folder)
+    monkeypatch.setattr(geometry, "CACHE_MIN_NODES", 0)  # cache this small mesh too
+    g = Geometry(generator="hertz", radius=0.1, fine_size=0.004, mesh_size=0.02)
+    path = geometry.cache_path(g)
+    assert path is not None and str(path).startswith(folder)
+    built = build_mesh(g, MPI.COMM_WORLD)
+    MPI.COMM_WORLD.barrier()
+    assert path.is_file()
+    assert built.cached is None
+    cached = build_mesh(g, MPI.COMM_WORLD)
+    assert cached.cached == path
+    assert (cached.bodies, cached.boundaries) == (built.bodies, built.boundaries)
+    for a, b in zip(_mesh_arrays(built), _mesh_arrays(cached), strict=True):
+        assert np.array_equal(a, b)
+    MPI.COMM_WORLD.barrier()
+    if MPI.COMM_WORLD.rank == 0:
+        path.write_bytes(b"not a mesh")
+    MPI.COMM_WORLD.barrier()
+    again = build_mesh(g, MPI.COMM_WORLD)
+    assert again.cached is None  # meshed again
+    for a, b in zip(_mesh_arrays(built), _mesh_arrays(again), strict=True):
+        assert np.array_equal(a, b)
+    MPI.COMM_WORLD.barrier()
+    assert path.stat().st_size > 1000  # replaced by the mesh
+    assert [p.name for p in Path(folder).iterdir()] == [path.name]
+    monkeypatch.setenv("CONTACTDAMAGE_MESH_CACHE", "off")
+    assert geometry.cache_path(g) is None
+    assert geometry.cache_path(Geometry(generator="hertz", radius=0.1, fine_size=0.005,
+                                        mesh_size=0.02)) is None

@@ -75,10 +75,11 @@ UPDATE_REFINEMENTS = 2
 # hypre's BoomerAMG with the coarsening and interpolation meant for it at scale: HMIS
 # coarsening, extended+i interpolation truncated to 4 entries a row, one level of aggressive
 # coarsening. On Hertz (2D, Nitsche) from 1.3e4 to 3.6e5 dofs GMRES takes 18-20 iterations a
-# Newton solve at every size, and the run's time grows as dofs^1.14 up to 1.25e6 dofs
-# (benchmarks/results/scaling_amg.md). hypre's defaults (Falgout coarsening, classical
-# interpolation) need half the iterations but cost 54 ms a V-cycle at 9.2e4 dofs against 14,
-# and 0.29 s a set-up against 0.13: 20.5 s of KSP time in the run against 11.2 s.
+# Newton solve at every size, and the run's time grows as dofs^1.13 on 2 ranks (1.19
+# serially) up to 1.25e6 dofs (benchmarks/results/scaling_amg.md). hypre's defaults
+# (Falgout coarsening, classical interpolation) need half the iterations but cost 54 ms a
+# V-cycle at 9.2e4 dofs against 14, and 0.29 s a set-up against 0.13: 20.5 s of KSP time in
+# the run against 11.2 s.
 AMG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 200, "ksp_rtol": 1e-8,
                "pc_type": "hypre", "pc_hypre_type": "boomeramg",
                "pc_hypre_boomeramg_coarsen_type": "HMIS",

@@ -103,6 +103,8 @@ bench: setup
 	$(PY) benchmarks/integral_memory.py  # the committed table also ran --baseline (a worktree of 0806345)
 	$(PY) benchmarks/scaling.py --solvers MUMPS MUMPS-refactor BoomerAMG-defaults  # 45 minutes
 	$(PY) benchmarks/scaling.py --solvers MUMPS BoomerAMG --name scaling_amg  # 25 minutes
+	$(PY) benchmarks/scaling.py --sizes 8e-6 --ranks 2 --solvers MUMPS BoomerAMG \
+		--name scaling_amg_large  # 2.8e6 dofs: 20 minutes, 16 GB
 
 # Akantu 5.0.7 side by side on its Hertz meshes (benchmarks/results/peer_hertz.*, about
 # 8 minutes), then on the Hertz Pareto chart. The peer runs in a venv of its own

@@ -5,8 +5,8 @@ Every builder names its physical groups: cell groups are bodies (the keys of the
 The gmsh model is built on rank 0 only and distributed by ``gmshio.model_to_mesh`` (through
 :mod:`compat`). A built-in mesh of :data:`CACHE_MIN_NODES` nodes or more is kept in a cache
 (a binary ``.msh`` per geometry; the environment variable ``CONTACTDAMAGE_MESH_CACHE`` names
-the folder, ``off`` turns it off): gmsh takes 30-50 s to mesh Hertz at 1.25e6 dofs and
-0.14 s to read it back, the same nodes and cells to the bit.
+the folder, ``off`` turns it off): gmsh takes about a minute to mesh Hertz at 1.25e6 dofs
+and 0.14 s to read it back, the same nodes and cells to the bit.
 """
 
 from __future__ import annotations
@@ -459,15 +459,17 @@ def _build_or_read(gmsh, g: Geometry) -> Path | None:
     BUILDERS[g.generator](gmsh, g)
     if path is None or len(gmsh.model.mesh.getNodes()[0]) < CACHE_MIN_NODES:
         return None
+    partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.msh")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_name(f"{path.stem}.{os.getpid()}.partial.msh")
         gmsh.option.setNumber("Mesh.Binary", 1)  # coordinates to the bit
         gmsh.write(str(partial))
-        gmsh.option.setNumber("Mesh.Binary", 0)
         os.replace(partial, path)
     except Exception as err:  # gmsh raises a bare Exception
         log.warning("mesh cache not written (%s): %s", path.parent, err)
+        partial.unlink(missing_ok=True)
+    finally:
+        gmsh.option.setNumber("Mesh.Binary", 0)
     return None
 
 

@@ -95,6 +95,7 @@ SCHEMES = {
     "staggered Anderson": ['solver.scheme="staggered"'],
     "newton, load control": ['solver.scheme="newton"', 'solver.path="load"'],
     "newton, dissipation control": ['solver.scheme="newton"'],
+    "implex": ['solver.scheme="implex"'],
 }
 
 
@@ -111,7 +112,7 @@ def scheme_cells() -> list[tuple]:
                 cells.append(("punch", "punch", f"{model}, {label}",
                               [f'model.regularisation="{model}"', "geometry.mesh_size=0.01",
                                'solver.scheme="staggered"', *extra], 150, None))
-    for label in ("staggered Anderson", "newton, dissipation control"):
+    for label in ("staggered Anderson", "newton, dissipation control", "implex"):
         cells.append(("brazilian", "brazilian", f"gradient, {label}",
                       ['model.regularisation="gradient"', "geometry.mesh_size=0.008",
                        "geometry.fine_size=5e-4", "loading.steps=15", *SCHEMES[label]],
@@ -123,7 +124,35 @@ def scheme_cells() -> list[tuple]:
     return cells
 
 
-STUDIES = {"hertz": hertz_cells, "friction": friction_cells, "schemes": scheme_cells}
+# The local punch where the staggered loop stops (docs/stability.md, 15), and the scenes
+# where IMPL-EX has to pass a limit point or a snap-back.
+PUNCH_VARIANTS = {
+    "10 mm mesh": [],
+    "12.5 mm mesh": ["geometry.mesh_size=0.0125"],
+    "base friction 0.3": ["contact.0.friction=0.3"],
+    "1.5 mm deep": ["contact.1.motion=[0.0, -1.5e-3]"],
+}
+
+
+def implex_cells() -> list[tuple]:
+    cells = [("implex", "punch", f"local, {variant}, {label}",
+              ['model.regularisation="local"', *extra, *SCHEMES[label]], 150, None)
+             for variant, extra in PUNCH_VARIANTS.items()
+             for label in ("staggered Anderson", "implex")]
+    cells += [("implex", "eccentric_blocks", f"{model} implex mu=0.02",
+               [f'model.regularisation="{model}"', "contact.0.friction=0.02",
+                "contact.1.friction=0.02", 'solver.scheme="implex"'], 120, None)
+              for model in ("local", "gradient")]
+    cells += [("implex", "block_compression_friction", f"local, {label}", extra, 120, None)
+              for label, extra in (("newton, dissipation control", []),
+                                   ("implex", ['solver.scheme="implex"']),
+                                   ("implex, energy_tolerance 0", ['solver.scheme="implex"',
+                                                                   "solver.energy_tolerance=0"]))]
+    return cells
+
+
+STUDIES = {"hertz": hertz_cells, "friction": friction_cells, "schemes": scheme_cells,
+           "implex": implex_cells}
 
 
 def markdown(rows: list[dict]) -> str:

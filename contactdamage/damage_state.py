@@ -67,6 +67,7 @@ class DamageState:
             self.committed.kappa[b.points] = b.params.kappa0
             self.cap[b.points] = b.params.D_max
         self.trial = self.committed.copy()
+        self.previous_D = self.committed.D.copy()  # the step before, for IMPL-EX
         self.eps_eq = np.zeros(num_points)
         self.cycling = (mazars.CyclingPoints(num_points, kink_tolerance, self.cap)
                         if tangents != "none" else None)
@@ -125,7 +126,18 @@ class DamageState:
 
     def commit(self) -> None:
         """Accept the trial state as the history of the converged step."""
+        self.previous_D = self.committed.D
         self.committed = self.trial.copy()
+
+    def extrapolated(self, ratio: float) -> np.ndarray:
+        """The damage the IMPL-EX scheme solves a step with: the committed D carried on at
+        ``ratio`` times its last step's growth, within ``[D_n, cap]``.
+
+        Args:
+            ratio: The step's load increment over the last step's.
+        """
+        D = self.committed.D
+        return np.clip(D + ratio * (D - self.previous_D), D, self.cap)
 
     def restore(self) -> None:
         """Drop the trial state (the step is retried from the committed history)."""
@@ -145,6 +157,7 @@ class DamageState:
         (then the trial state is the committed one)."""
         for name in ("kappa", "D", "D_t", "D_c"):
             store.points(name, getattr(self.committed, name))
+        store.points("D_previous", self.previous_D)
         store.points("eps_eq", self.eps_eq)
         if self.cycling is not None:
             for name, values in self.cycling.history().items():

@@ -152,6 +152,11 @@ class EnergyBalance:
                             * (p.D - self.D_prev) * t * p.dx(b.tag))
         self._stored = fem.form(stored)
         self._dissipation = fem.form(dissipation)
+        # IMPL-EX: the energy of the gap between the point law's damage at the step's
+        # displacement and the extrapolated one the step was solved with.
+        self._lag = None if not p.implex else fem.form(sum(
+            energy_density(p.u, b) * abs(p.D_implicit - p.D) * t * p.dx(b.tag)
+            for b in p.bodies))
         de = ufl.sym(ufl.grad(p.u - self.u_prev))
         self._remainder = fem.form(sum(
             0.25 * (p.D - self.D_prev) * ufl.inner(p.effective_stress(p.u - self.u_prev,
@@ -234,6 +239,15 @@ class EnergyBalance:
         return (f"the step's energy remainder, {eta:.3g} J, is above solver.energy_tolerance "
                 f"= {tolerance:g} of the {dissipated:.3g} J it dissipates and would bring the "
                 f"run's to {(self.remainder + eta) / measure:.2g} of its damage dissipation")
+
+    def lag(self, tolerance: float) -> tuple[float, float]:
+        """IMPL-EX: the step's lag behind its point law, ``int Y |D_law - D~| t dx`` with
+        ``D~`` the extrapolated damage it was solved with, and what it is measured against:
+        the damage dissipation so far and of the step, plus ``tolerance * Psi`` (which lets
+        the step where damage starts pass when it is small). Collective."""
+        measure = (self.damage + self._scalar(self._dissipation)
+                   + tolerance * self._scalar(self._stored))
+        return self._scalar(self._lag), measure
 
     def record(self) -> Energies:
         """Add the step just committed. Collective."""

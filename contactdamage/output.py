@@ -338,6 +338,7 @@ class ResultsWriter:
             # The worst step of the energy balance (contactdamage.energy): small on a path.
             "energy_error": max((r.energy_error for r in result.history), default=0.0),
             "warnings": result.warnings,
+            **({"lag_energy": result.lag_energy} if p.implex else {}),
             **({"control": result.history[-1].control if result.history else 0.0}
                if p.scene.control is not None else {}),
             **contact,

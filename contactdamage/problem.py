@@ -174,6 +174,10 @@ class DamageProblem:
         # Newton on the local model: damage follows u inside the residual, and the Jacobian
         # gets the tangent term with G = dD/dε at the points.
         self.newton = scene.solver.scheme == "newton"
+        # IMPL-EX: each step solved once with the damage extrapolated from the last two
+        # steps; the point law then gives the step's history from its displacement.
+        self.implex = scene.solver.scheme == "implex"
+        self.D_implicit = fem.Function(self.Q, name="D_implicit") if self.implex else None
         # Newton on the gradient model is monolithic: eps_bar is an unknown beside u, and
         # D depends on both (dD/deps = G at fixed eps_bar, dD/deps_bar = H; N = deps_eq/deps).
         self.monolithic = self.newton and isinstance(self.regularisation, GradientSmoother)
@@ -496,6 +500,21 @@ class DamageProblem:
             self.H.x.array[:] = st.H
             self.N.x.array[:] = st.N.ravel()
         return self.comm.allreduce(change, op=MPI.MAX)
+
+    def extrapolate_damage(self, ratio: float) -> None:
+        """IMPL-EX: freeze D at the committed damage carried on at ``ratio`` times its last
+        step's growth (:meth:`DamageState.extrapolated`) for the step's solve."""
+        self.D.x.array[:] = self.state.extrapolated(ratio)
+        self.sync_coefficients()
+
+    def implicit_damage(self) -> None:
+        """IMPL-EX, after the step's solve: the trial history from the point law at its
+        displacement, into ``D_implicit``; ``D`` keeps the extrapolated damage the step is in
+        equilibrium with (the stress, the forces and the energy balance are its)."""
+        frozen = self.D.x.array.copy()
+        self.update_damage()
+        self.D_implicit.x.array[:] = self.D.x.array
+        self.D.x.array[:] = frozen
 
     def begin_step(self, lam: float, target: float) -> None:
         """A step from load factor ``lam`` to ``target`` starts: a frictional obstacle that

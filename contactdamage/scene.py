@@ -171,6 +171,7 @@ class Solver:
     max_wall_time: float = 0.0
     kink_tolerance: float = 5e-2
     energy_tolerance: float = 0.0
+    implex_tolerance: float = 1e-2
 
 
 @dataclass(frozen=True)
@@ -620,7 +621,7 @@ def _check_default_loading(data: dict, loading: Loading, contacts: tuple) -> Non
                                         "and supports alone")
 
 
-SCHEMES = ("staggered", "newton", "auto")
+SCHEMES = ("staggered", "newton", "implex", "auto")
 
 
 def _resolve_scheme(solver: Solver, model: Model, control: bool) -> Solver:
@@ -656,6 +657,7 @@ def _check_solver(s: Solver) -> None:
     if not 0 <= s.energy_tolerance < 1:
         raise SceneError("solver.energy_tolerance", f"must be in [0, 1) (a share of the "
                                                     f"work; 0: off), got {s.energy_tolerance}")
+    _positive("solver.implex_tolerance", s.implex_tolerance)
     if not 0 <= s.kink_tolerance < 1:
         raise SceneError("solver.kink_tolerance", f"must be in [0, 1) (a damage), got "
                                                   f"{s.kink_tolerance}")

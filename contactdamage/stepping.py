@@ -103,6 +103,7 @@ class RunResult:
     cuts: int = 0
     linear: linear.SolveCounts = field(default_factory=linear.SolveCounts)
     warnings: list[str] = field(default_factory=list)
+    lag_energy: float = 0.0  # IMPL-EX: the lags of the steps that snapped through, summed
 
 
 # --- words for a stop ---------------------------------------------------------------------
@@ -114,7 +115,7 @@ def _jump_warning(record: StepRecord, before: StepRecord | None, solver) -> str:
     dissipated = record.damage_dissipation - (before.damage_dissipation if before else 0.0)
     if not (record.energy_error > JUMP_WARNING and dissipated > 0):  # NaN: no balance
         return ""
-    if solver.scheme == "staggered":
+    if solver.scheme in ("staggered", "implex"):
         hint = ('solver.scheme = "newton" follows it with dissipation control (local and '
                 "gradient models), or [control] with the staggered scheme")
     else:
@@ -189,6 +190,16 @@ def _stop_hint(history: list[StepRecord]) -> str:
     return _snap_back_hint(history) or _limit_point_hint(history)
 
 
+def _frozen_damage_hint(history: list[StepRecord]) -> str:
+    """A hint for an IMPL-EX step whose displacement solve fails: with the damage frozen
+    that solve is the contact and friction problem of an elastic body."""
+    d_max = history[-1].D_max if history else 0.0
+    return (f"; IMPL-EX solves each step with its damage frozen (D_max {d_max:.3g}), so it is "
+            "the contact and friction solve alone that failed: where a band of damage near "
+            "D_max leaves a part held mostly by friction (the fields of the last step show "
+            "it), its stick-slip set can cycle (docs/stability.md, 15)")
+
+
 def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) -> str:
     """Why a failed step is not cut again ("" to cut it): too many cuts in a row, or the
     halved step (``size`` is its current fraction of the nominal step) would fall below
@@ -253,7 +264,7 @@ class LoadPath:
 
     STATE = ("step", "lam", "lam_increment", "dlam", "total_cuts", "dissipated", "dtau",
              "dtau_increment", "dtau_nominal", "rising", "followed", "elastic_at",
-             "elastic_cuts")
+             "elastic_cuts", "lag_share")
 
     def __init__(self, problem: DamageProblem, log: Callable[[str], None]):
         self.problem = problem
@@ -261,7 +272,7 @@ class LoadPath:
         self.solver = (MonolithicSolver(problem) if problem.monolithic
                        else DisplacementSolver(problem))
         # No damage to settle (Newton solves it with u; an elastic body has none).
-        self.fixed_point = (None if problem.newton or problem.elastic
+        self.fixed_point = (None if problem.newton or problem.implex or problem.elastic
                             else DamageFixedPoint(problem, self.solver, log=log))
         self.arc = (DissipationControl(problem, self.solver) if problem.dissipation_control
                     else None)
@@ -282,6 +293,7 @@ class LoadPath:
         self.elastic_cuts = 0  # the load-step cuts in a row when it did
         self.target = 0.0
         self.controlled = False  # the step being solved is dissipation-controlled
+        self.lag_share = 0.0  # IMPL-EX: the last step's lag over its tolerance
         self._step_dissipation = 0.0
 
     def finished(self) -> bool:
@@ -289,7 +301,11 @@ class LoadPath:
 
     def stop_reason(self, spent: str, creeping: bool, history: list[StepRecord]) -> str:
         reason = f"stopped at load factor {self.lam:.6g}: {spent}"
-        if creeping:
+        if creeping and self.problem.implex:
+            reason += ("; IMPL-EX's steps stayed short to keep the lag of the extrapolated "
+                       "damage within solver.implex_tolerance (a larger one takes longer "
+                       "steps, less accurately; docs/solver.md)")
+        elif creeping:
             reason += (_snap_back_hint(history) if self.problem.newton else
                        "; the staggered loop cannot settle this stretch of the path "
                        "(solver.scheme = \"newton\" solves u and damage together; a "
@@ -317,6 +333,12 @@ class LoadPath:
     def solve(self) -> tuple[int, int]:
         """Solve the step; returns (staggered iterations, SNES iterations)."""
         p = self.problem
+        if p.implex and not p.elastic:
+            growth = self.target - self.lam
+            p.extrapolate_damage(growth / self.lam_increment if self.lam_increment > 0 else 0.0)
+            snes_its = self.solver.solve()
+            p.implicit_damage()
+            return 1, snes_its
         if not self.controlled:
             iterations, snes_its = staggered_step(p, self.solver, self.fixed_point)
             for _ in hold_sweeps(p):
@@ -369,7 +391,7 @@ class LoadPath:
         if how:
             return (f"{'dissipation-controlled' if self.controlled else 'load'} step from load "
                     f"factor {self.lam:.6g} failed {how}: {failure}"
-                    f"{'' if self.controlled else _stop_hint(history)}")
+                    f"{self._hint(failure, history)}")
         self.total_cuts += 1  # the cuts made, not the failure that ends the run
         if self.controlled:
             self.dtau /= 2
@@ -378,6 +400,15 @@ class LoadPath:
             self.dlam /= 2
             self.log(f"  cut: {failure}; retrying with load increment {self.dlam:.4g}")
         return ""
+
+    def _hint(self, failure: StepFailure, history: list[StepRecord]) -> str:
+        """What the stop of a load step that failed looks like ("" under dissipation
+        control)."""
+        if self.controlled:
+            return ""
+        if self.problem.implex and not isinstance(failure, CoarseStep):
+            return _frozen_damage_hint(history)
+        return _stop_hint(history)
 
     def jumped(self, stored: float) -> bool:
         """Whether the converged step jumped across a snap-back (it released half the
@@ -437,7 +468,12 @@ class LoadPath:
                 self.dtau, self.dlam = 0.0, min(self.nominal, self.lam_increment)
         else:
             size = self.lam_increment / self.nominal
-            if iterations <= s.growth_iterations:
+            if self.problem.implex:
+                # The lag of a step along a smooth path grows as its square: the next step
+                # is sized to lag 0.8 of the tolerance, within half to twice this one.
+                grow = 0.9 / math.sqrt(self.lag_share) if self.lag_share > 0 else 2.0
+                self.dlam = min(self.nominal, self.lam_increment * min(max(grow, 0.5), 2.0))
+            elif iterations <= s.growth_iterations:
                 self.dlam = min(self.nominal, 2 * self.dlam)
         return size
 
@@ -582,6 +618,11 @@ class ControlPath:
         self.solver.destroy()
 
 
+# IMPL-EX: a halved step's lag, over its tolerance, must be at most this share of the full
+# step's for it to be cut again (a lag that does not fall with the step is the start's).
+LAG_FALL = 0.7
+
+
 # --- the stepper --------------------------------------------------------------------------
 
 class Stepper:
@@ -611,6 +652,9 @@ class Stepper:
         self.progress = Progress()
         self.history: list[StepRecord] = []
         self.elapsed = 0.0  # wall time of the run before this process took it up
+        self.lag = 0.0  # IMPL-EX: the lag energy of the steps taken above the tolerance
+        self._last_share = math.inf  # the lag over its tolerance of the last try
+        self._lag_warning = ""
         self._start = time.perf_counter() - self.elapsed
 
     def run(self, on_step: Callable[[StepRecord], None],
@@ -687,6 +731,9 @@ class Stepper:
             raise
         finally:
             result.cuts = path.total_cuts
+            result.lag_energy = self.lag
+            if self._lag_warning:
+                result.warnings.append(self._lag_warning)
             result.linear = linear.total(*path.linear_contexts())
         return result
 
@@ -698,6 +745,43 @@ class Stepper:
             coarse = self.balance.step_too_coarse(tolerance)
             if coarse:
                 raise CoarseStep(coarse)
+        if self.problem.implex and not self.problem.elastic:
+            self._check_lag()  # last: it counts the lag of a step it takes
+
+    def _check_lag(self) -> None:
+        """IMPL-EX: raise :class:`CoarseStep` if the step lags its point law by more than
+        ``solver.implex_tolerance`` of the dissipation and a shorter step lags less.
+
+        Where halving the step did not cut the lag's share of the tolerance to
+        :data:`LAG_FALL` of itself, or the step has been cut ``solver.max_step_cuts`` times,
+        the lag is the start's: the point law at the last step's displacement is already
+        that far from its damage, which no step however short is rid of (the path snaps
+        through; under load control the body jumps). The step is taken, its lag counted
+        (:attr:`lag`) and warned of once: a lag never stops the run."""
+        s = self.problem.scene.solver
+        lag, measure = self.balance.lag(s.implex_tolerance)
+        share = lag / (s.implex_tolerance * measure) if lag > 0 else 0.0
+        if share <= 1:
+            self._last_share = math.inf
+            self.path.lag_share = share
+            return
+        if share < LAG_FALL * self._last_share and self.path.cuts_in_a_row < s.max_step_cuts:
+            self._last_share = share
+            raise CoarseStep(f"the extrapolated damage lags the point law by {lag:.3g} J, "
+                             f"above solver.implex_tolerance = {s.implex_tolerance:g} of the "
+                             f"{measure:.3g} J dissipated")
+        self._last_share = math.inf
+        # A snap-through: the next step at twice this one's size, as cutting does not help
+        # and the extrapolated growth of each step scales with its size.
+        self.path.lag_share = 0.0
+        self.lag += lag
+        if not self._lag_warning:
+            self._lag_warning = (
+                f"at load factor {self.path.target:.6g} the extrapolated damage lags the point "
+                f"law by {lag:.3g} J ({lag / measure:.2g} of the dissipation), and a shorter "
+                "step lags as much: the path snaps through here and IMPL-EX spreads the jump "
+                "over the next steps (lag_energy in summary.json sums such steps' lags)")
+            self.log("  warning: " + self._lag_warning)
 
     def _restore(self) -> None:
         """Back to the last converged step after a failed one, its load included."""
@@ -731,6 +815,7 @@ class Stepper:
         path.exchange_state(store)
         sizes = store.number("progress", list(self.progress.sizes))
         elapsed = store.number("elapsed", time.perf_counter() - self._start)
+        self.lag = store.number("lag_energy", self.lag)
         if store.reading:
             self.u.copy(self.u_prev)
             self.progress.sizes.extend(sizes)

@@ -74,6 +74,49 @@ def test_homogeneous_block_follows_point_law(shared_tmp, name, cell, final, regu
     assert summary["D_max"] > 0.3  # the range covers real softening, not just elasticity
 
 
+def _implex_block(folder, name: str, final: float, steps: int) -> tuple[np.ndarray, ...]:
+    """The homogeneous block under IMPL-EX with uniform steps (no lag tolerance): strain,
+    stress, and the committed damage of each step."""
+    scene = load_scene(name, ['model.regularisation="local"', 'solver.scheme="implex"',
+                              "solver.implex_tolerance=1e3", "geometry.mesh_size=0.25",
+                              f"loading.value={final}", f"loading.steps={steps}",
+                              "solver.residual_tolerance=1e-10", "output.fields=false",
+                              "output.plots=false"])
+    summary = run_scene(scene, folder, quiet=True)
+    assert summary["converged"] and summary["step_cuts"] == 0
+    rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
+    strain = rows["displacement"] / scene.geometry.height
+    stress = rows["force"] / (scene.geometry.width * scene.model.thickness)
+    return scene.materials["block"], strain, stress, rows["D_max"]
+
+
+@pytest.mark.parametrize("name, final", [("block_tension", 3.0e-4),
+                                         ("block_compression", -3.0e-3)])
+def test_implex_extrapolates_the_point_law(shared_tmp, name, final):
+    """IMPL-EX on the homogeneous block, in closed form: each step is in equilibrium with
+    the damage carried on linearly from the two steps before, D~ = clip(2 D_n - D_(n-1),
+    D_n, D_max) (D~ = D_0 = 0 for the first step), and its committed damage is the point
+    law's at its strain. Both to rounding (1e-8). Its stress error against the implicit
+    law is the lag of the extrapolation: first order where damage starts inside a step,
+    so 4x the steps must cut it to below 1/2 (measured: 22 % to 5.1 % of the peak stress in
+    tension, 4.5 % to 0.55 % in compression; the closed form of the scheme above already
+    fixes every value)."""
+    errors = []
+    for steps in (15, 60):
+        p, strain, stress, damage = _implex_block(shared_tmp / f"implex{steps}", name, final,
+                                                  steps)
+        law = uniaxial_stress_closed_form(strain, p, "tension" in name)
+        D_law = 1 - law / (p.E * strain)
+        np.testing.assert_allclose(damage, D_law, rtol=1e-8, atol=1e-12)
+        D_n = np.concatenate([[0.0], D_law[:-1]])
+        D_before = np.concatenate([[0.0, 0.0], D_law[:-2]])
+        extrapolated = np.clip(2 * D_n - D_before, D_n, p.D_max)
+        np.testing.assert_allclose(stress, (1 - extrapolated) * p.E * strain, rtol=1e-8)
+        assert damage[-1] > 0.3  # the range covers real softening
+        errors.append(np.max(np.abs(stress - law)) / np.max(np.abs(law)))
+    assert errors[1] < 0.5 * errors[0], errors
+
+
 def test_compression_peak_is_three_times_threshold(shared_tmp):
     """Thesis VI-1.1-b: the compressive peak is about 3x the threshold stress, at about -2e-3."""
     scene = load_scene("block_compression", ["geometry.mesh_size=0.5", "loading.steps=80",

@@ -103,21 +103,32 @@ def _newton_snap_back(path):
     return scene_from_dict(data)
 
 
+def _implex_bar(path):
+    data = weak_bar_scene(path, None, value=2e-5, steps=20)
+    data["solver"] = {"scheme": "implex"}
+    return scene_from_dict(data)
+
+
 @pytest.mark.parametrize("case, stop_at", [
     ("eccentric", 4),  # staggered, friction on a rigid base and between two bodies
     ("newton", 12),  # Newton, inside the dissipation-controlled stretch of the snap-back
     ("control", 14),  # indirect control (opening), past the peak
+    ("implex", 12),  # IMPL-EX: the damage of the step before the stop extrapolated
 ])
 def test_a_continued_run_equals_an_uninterrupted_one(shared_tmp, weak_bar, case,  # noqa: F811
                                                      stop_at):
     scene = {"eccentric": _eccentric,
              "newton": lambda: _newton_snap_back(weak_bar),
-             "control": lambda: scene_from_dict(weak_bar_scene(weak_bar, OPENING))}[case]()
+             "control": lambda: scene_from_dict(weak_bar_scene(weak_bar, OPENING)),
+             "implex": lambda: _implex_bar(weak_bar)}[case]()
     whole = run_scene(scene, shared_tmp / "whole", quiet=True)
     assert whole["converged"], whole["reason"]
     assert whole["steps"] > stop_at + 2
     continued = _stop_and_continue(scene, shared_tmp / "continued", stop_at)
     assert continued["converged"], continued["reason"]
+    if case == "implex":  # the stop fell where damage grows: its extrapolation counts
+        rows = np.genfromtxt(shared_tmp / "whole" / "history.csv", delimiter=",", names=True)
+        assert 0 < rows["D_max"][stop_at - 2] < rows["D_max"][stop_at - 1] < rows["D_max"][stop_at]
     if case == "newton":  # the stop fell where dissipation drives the steps
         rows = np.genfromtxt(shared_tmp / "whole" / "history.csv", delimiter=",", names=True)
         assert np.any(np.diff(rows["load_factor"][:stop_at + 1]) < 0)

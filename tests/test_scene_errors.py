@@ -120,6 +120,7 @@ HUGE = [
      "solver.refactor_iterations: must be <= 1000"),
     (GOOD, ["--set", "solver.kept_rank=-2"], "solver.kept_rank: must be >= 0 (or -1"),
     (GOOD, ["--set", "solver.energy_tolerance=1.5"], "solver.energy_tolerance: must be in [0, 1)"),
+    (GOOD, ["--set", "solver.implex_tolerance=0"], "solver.implex_tolerance: must be > 0"),
     (GOOD, ["--set", "output.every=-99999999999999999999"], "output.every: must be <= "),
     ("", ["two_blocks", "--set", "geometry.lower_divisions=1e12"],
      "geometry.lower_divisions: expected an integer"),

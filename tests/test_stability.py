@@ -425,6 +425,44 @@ def test_local_punch_reaches_its_full_indentation(shared_tmp, variant):
     _punch_path(folder, ['model.regularisation="local"', *variant], end_share=None)
 
 
+IMPLEX = ['model.regularisation="local"', 'solver.scheme="implex"']
+
+
+def test_implex_takes_the_local_punch_past_the_staggered_loops_stop(shared_tmp):
+    """On the 12.5 mm mesh the local punch's staggered loop stops at its peak, 0.2375 of
+    the travel (a snap-back it cannot follow under load control, docs/stability.md).
+    IMPL-EX, one solve a step with the damage extrapolated, goes the whole 1 mm, passes the
+    peak, and keeps the energy balance within 1 % at every step (measured: 795 steps, 4 s,
+    1.4e-3; the two ranks' force curve within 2.8 % of the peak of the serial one, the
+    paths parting in the 7th digit of the load factor by step 200)."""
+    _punch_path(shared_tmp / "punch_implex", [*IMPLEX, "geometry.mesh_size=0.0125"],
+                end_share=None)
+
+
+@pytest.mark.slow
+def test_implex_follows_the_staggered_local_punch(shared_tmp):
+    """Where the staggered loop does reach the end (the built-in 10 mm mesh), IMPL-EX
+    follows its force–indentation curve: within 2 % of the peak force at every 0.1 mm
+    (measured: 0.7 % at the peak, 1.10 against 1.095 MN; 5 s against 16 s). Both schemes
+    take the local model's path, which the lag of IMPL-EX does not move off."""
+    staggered = _punch_path(shared_tmp / "punch_local_ref", ['model.regularisation="local"'],
+                            end_share=None)
+    implex = _punch_path(shared_tmp / "punch_local_implex", IMPLEX, end_share=None)
+    at = np.linspace(1e-4, 1e-3, 10)
+    forces = [np.interp(at, r["displacement"], np.abs(r["force"])) for r in (staggered, implex)]
+    peak = np.abs(staggered["force"]).max()
+    assert np.max(np.abs(forces[1] - forces[0])) < 0.02 * peak
+    assert np.abs(implex["force"]).max() == pytest.approx(peak, rel=0.02)
+
+
+@pytest.mark.slow
+def test_implex_takes_the_deep_local_punch_to_its_end(shared_tmp):
+    """1.5 mm deep, where the staggered loop creeps to a stop at 0.815 of the travel, IMPL-EX
+    reaches the end (measured: 1200 steps, 7 s, the energy balance within 1.3e-3)."""
+    _punch_path(shared_tmp / "punch_deep_implex", [*IMPLEX, "contact.1.motion=[0.0, -1.5e-3]"],
+                end_share=None)
+
+
 def _elastic_punch(extra: list[str]):
     return load_scene("punch", [
         "materials.block.elastic=true", "materials.block.E=31e9", "materials.block.nu=0.2",

@@ -30,6 +30,7 @@ CASES = {
     "clamped base": ("block_compression", ['supports.0.fix=["x", "y"]', "loading.value=-1.0e-3",
                                            "loading.steps=10"]),
     "notched bar, tension": ("notched_bar", ['model.regularisation="local"',
+                                             'solver.scheme="staggered"',
                                              "loading.value=1.0e-5", "loading.steps=10"]),
 }
 SCHEMES = {"none": ['solver.damage_acceleration="none"'],

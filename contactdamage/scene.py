@@ -627,13 +627,16 @@ SCHEMES = ("staggered", "newton", "implex", "auto")
 def _resolve_scheme(solver: Solver, model: Model, control: bool) -> Solver:
     """``scheme = "auto"``: the scheme that the stability map (docs/stability.md) shows
     passing for the model: Newton on (u, ε̄) with dissipation control past the peaks for the
-    gradient model; the staggered loop for the local model (whose Newton cycles among
-    points held at the kinks of its point law) and the integral one, and under indirect
-    control, which needs it."""
+    gradient model; IMPL-EX for the local model (whose Newton cycles among points held at
+    the kinks of its point law, and whose staggered loop stops where its damage band has
+    no fixed point at the step's load: the local punch, section 15); the staggered loop for
+    the integral model and under indirect control, which needs it."""
     if solver.scheme != "auto":
         return solver
-    newton = model.regularisation == "gradient" and not control
-    return dataclasses.replace(solver, scheme="newton" if newton else "staggered")
+    if control or model.regularisation == "integral":
+        return dataclasses.replace(solver, scheme="staggered")
+    return dataclasses.replace(solver, scheme="newton" if model.regularisation == "gradient"
+                               else "implex")
 
 
 def _check_solver(s: Solver) -> None:

@@ -161,15 +161,16 @@ def notched_bar(extra: list[str]):
 
 
 def test_notched_bar_local_past_the_snap_back(shared_tmp):
-    """Local model, h = l_c / 2. Displacement control loses the path at the peak (measured
+    """Local model, h = l_c / 2. Displacement control with the staggered loop loses the path
+    at the peak (measured
     serially: 3912 N at 12 µm, then 178 N at 13 µm, one step later; under mpirun -n 2 it
     may stop there instead, or stop after the jump, as in docs/nonlocal.md); control on
     the largest strain increment follows it continuously: the load factor falls from 0.460
     to 0.323, the load point moves back from 11.0 to 7.7 µm, and the force falls to 30 % of
     its peak (where the run stops, control.min_load_fraction) with no step dropping it by
     more than 6 %."""
-    rows_disp = run_scene(notched_bar(["solver.max_step_cuts=2"]), shared_tmp / "disp",
-                          quiet=True)
+    rows_disp = run_scene(notched_bar(['solver.scheme="staggered"', "solver.max_step_cuts=2"]),
+                          shared_tmp / "disp", quiet=True)
     disp = history(shared_tmp / "disp")
     # It loses the path: it stops at the peak, or jumps past the softening branch in one
     # step (and may stop after the jump), depending on round-off (serially it jumps, under

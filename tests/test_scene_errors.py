@@ -262,12 +262,12 @@ def test_overrides_apply():
 
 def test_auto_scheme_picks_the_scheme_per_model():
     """``solver.scheme = "auto"`` (the punch's) is resolved once the model is known: Newton for
-    the gradient model, the staggered loop for the local and integral ones and under
-    indirect control."""
+    the gradient model, IMPL-EX for the local one, the staggered loop for the integral one
+    and under indirect control."""
     assert load_scene("punch").solver.scheme == "newton"
-    assert load_scene("punch", ['model.regularisation="local"']).solver.scheme == "staggered"
+    assert load_scene("punch", ['model.regularisation="local"']).solver.scheme == "implex"
     auto = ['solver.scheme="auto"']
-    assert load_scene("block_compression", auto).solver.scheme == "staggered"  # local
+    assert load_scene("block_compression", auto).solver.scheme == "implex"  # local
     assert load_scene("notched_bar", auto).solver.scheme == "newton"  # gradient
     assert load_scene("notched_bar", [*auto, 'model.regularisation="integral"']
                       ).solver.scheme == "staggered"

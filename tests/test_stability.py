@@ -400,6 +400,29 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     _punch_path(folder, variant, end_share=0.1)
 
 
+LOCAL = ['model.regularisation="local"']
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", [
+    [],
+    ["contact.1.radius=0.08", "contact.1.centre=[0.1, 0.18]"],  # R = 80 mm
+    ["geometry.mesh_size=0.0095"],
+    ["geometry.mesh_size=0.0105"],
+    ["contact.1.motion=[0.0, -1.5e-3]"],  # 1.5 mm deep
+])
+def test_local_punch_reaches_its_full_indentation(shared_tmp, variant):
+    """The punch with the local model, as a user runs it (``--set
+    model.regularisation=local``: ``scheme = "auto"`` takes IMPL-EX), and with an 80 mm
+    radius, a 9.5 or 10.5 mm mesh or 1.5 mm of travel, goes its whole travel along a path
+    (the energy balance within 1 % at every step; measured 1.2e-3 to 1.6e-3, 900 to 1200
+    steps, 6 to 13 s) and passes its peak (1.10 MN at 0.22 mm on the 10 mm mesh). The
+    12.5 mm mesh: test_implex_takes_the_local_punch_past_the_staggered_loops_stop. Base
+    friction 0.3 still stops, at 0.154 (docs/stability.md, 15)."""
+    folder = shared_tmp / ("punch_local_" + "_".join(v.split("=")[0] for v in variant))
+    _punch_path(folder, [*LOCAL, *variant], end_share=None)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("variant", [
     [],
@@ -407,12 +430,10 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     ["geometry.mesh_size=0.0095"],
     ["geometry.mesh_size=0.0105"],
 ])
-def test_local_punch_reaches_its_full_indentation(shared_tmp, variant):
-    """The punch with the local model, as a user runs it (``--set
-    model.regularisation=local``), and with an 80 mm radius or a 9.5 or 10.5 mm mesh: its
-    ``scheme = "auto"`` takes the staggered loop with Anderson mixing, which falls back on
+def test_the_staggered_local_punch_reaches_its_full_indentation(shared_tmp, variant):
+    """The local punch under the staggered loop with Anderson mixing, which falls back on
     the plain loop in the steps where Anderson carries the damage between two bands and back
-    (docs/stability.md), and goes the whole 1 mm along a path (the energy balance within
+    (docs/stability.md), goes the whole 1 mm along a path too (the energy balance within
     1.3e-3 at every step, measured; 317 steps, 13 s), where Newton stops at 0.08 mm (held
     points that never settle). Its force passes its peak (1.09 MN at 0.22 mm) and ends at
     0.90 of it (0.87 to 0.94 on the other meshes): the local model's damage stays in a thin
@@ -420,22 +441,21 @@ def test_local_punch_reaches_its_full_indentation(shared_tmp, variant):
     (test_punch_reaches_its_full_indentation). The 80 mm punch's force falls to 0.93 of its
     first peak, then rises to a second one as its wider contact engages past 0.7 mm.
     Without the fallback the run stopped at 0.1375 of the travel on the machine of session
-    18, at 0.12 and 0.065 on the 9.5 and 10.5 mm meshes."""
-    folder = shared_tmp / ("punch_local_" + "_".join(v.split("=")[0] for v in variant))
-    _punch_path(folder, ['model.regularisation="local"', *variant], end_share=None)
-
-
-IMPLEX = ['model.regularisation="local"', 'solver.scheme="implex"']
+    18, at 0.12 and 0.065 on the 9.5 and 10.5 mm meshes. On the 12.5 mm mesh and 1.5 mm
+    deep it stops (at 0.2375 and 0.815 of the travel), where IMPL-EX goes on."""
+    folder = shared_tmp / ("punch_staggered_" + "_".join(v.split("=")[0] for v in variant))
+    _punch_path(folder, [*LOCAL, 'solver.scheme="staggered"', *variant], end_share=None)
 
 
 def test_implex_takes_the_local_punch_past_the_staggered_loops_stop(shared_tmp):
     """On the 12.5 mm mesh the local punch's staggered loop stops at its peak, 0.2375 of
     the travel (a snap-back it cannot follow under load control, docs/stability.md).
-    IMPL-EX, one solve a step with the damage extrapolated, goes the whole 1 mm, passes the
-    peak, and keeps the energy balance within 1 % at every step (measured: 795 steps, 4 s,
-    1.4e-3; the two ranks' force curve within 2.8 % of the peak of the serial one, the
-    paths parting in the 7th digit of the load factor by step 200)."""
-    _punch_path(shared_tmp / "punch_implex", [*IMPLEX, "geometry.mesh_size=0.0125"],
+    IMPL-EX (the local model's ``scheme = "auto"``), one solve a step with the damage
+    extrapolated, goes the whole 1 mm, passes the peak, and keeps the energy balance within
+    1 % at every step (measured: 921 steps, 4.7 s, 1.4e-3; on 2 ranks 838 steps, the force
+    curve within 3.9 % of the peak force of the serial one, the paths parting in the 7th
+    digit of the load factor by step 200)."""
+    _punch_path(shared_tmp / "punch_implex", [*LOCAL, "geometry.mesh_size=0.0125"],
                 end_share=None)
 
 
@@ -443,24 +463,17 @@ def test_implex_takes_the_local_punch_past_the_staggered_loops_stop(shared_tmp):
 def test_implex_follows_the_staggered_local_punch(shared_tmp):
     """Where the staggered loop does reach the end (the built-in 10 mm mesh), IMPL-EX
     follows its force–indentation curve: within 2 % of the peak force at every 0.1 mm
-    (measured: 0.7 % at the peak, 1.10 against 1.095 MN; 5 s against 16 s). Both schemes
-    take the local model's path, which the lag of IMPL-EX does not move off."""
-    staggered = _punch_path(shared_tmp / "punch_local_ref", ['model.regularisation="local"'],
-                            end_share=None)
-    implex = _punch_path(shared_tmp / "punch_local_implex", IMPLEX, end_share=None)
+    (measured: 0.8 % at the peak, 1.103 against 1.095 MN, 1.1 % at worst; 5.6 s against
+    25.6 s in the stability map). Both schemes take the local model's path, which the lag
+    of IMPL-EX does not move off."""
+    staggered = _punch_path(shared_tmp / "punch_local_ref",
+                            [*LOCAL, 'solver.scheme="staggered"'], end_share=None)
+    implex = _punch_path(shared_tmp / "punch_local_implex", LOCAL, end_share=None)
     at = np.linspace(1e-4, 1e-3, 10)
     forces = [np.interp(at, r["displacement"], np.abs(r["force"])) for r in (staggered, implex)]
     peak = np.abs(staggered["force"]).max()
     assert np.max(np.abs(forces[1] - forces[0])) < 0.02 * peak
     assert np.abs(implex["force"]).max() == pytest.approx(peak, rel=0.02)
-
-
-@pytest.mark.slow
-def test_implex_takes_the_deep_local_punch_to_its_end(shared_tmp):
-    """1.5 mm deep, where the staggered loop creeps to a stop at 0.815 of the travel, IMPL-EX
-    reaches the end (measured: 1200 steps, 7 s, the energy balance within 1.3e-3)."""
-    _punch_path(shared_tmp / "punch_deep_implex", [*IMPLEX, "contact.1.motion=[0.0, -1.5e-3]"],
-                end_share=None)
 
 
 def _elastic_punch(extra: list[str]):

@@ -4,10 +4,10 @@ The built-in ``notched_bar`` (plane stress, tension, l_c = 20 mm), loaded as the
 objectivity study loads it (24 µm in 48 steps, ``contactdamage.studies.objectivity``: past
 the peak, to about a third of it), over mesh refinement in its band (h = 10, 5, 2.5,
 1.25 mm: h/l_c = 1/2 to 1/16), for the gradient model (staggered loop with Anderson
-acceleration, the plain staggered loop, the monolithic Newton) and the integral model
-(staggered, Anderson and plain). Each point: the relative errors of the peak force and of
-the damage dissipated at the end of the loading against a reference, the same model on a
-finer mesh (gradient: h = 0.625 mm, monolithic Newton; integral: h = 1.25 mm, Anderson,
+acceleration, the plain staggered loop, the monolithic Newton, IMPL-EX) and the integral
+model (staggered, Anderson and plain; IMPL-EX). Each point: the relative errors of the peak
+force and of the damage dissipated at the end of the loading against a reference, the same
+model on a finer mesh (gradient: h = 0.625 mm, monolithic Newton; integral: h = 1.25 mm, Anderson,
 so that its points stop at 2.5 mm: its weights grow with the square of the points),
 against the wall time of the load steps (the forms compiled by a first run, the mesh
 built; the last step's ``wall_time_s``). The local model is left out: its softening
@@ -41,9 +41,11 @@ METHODS = {
     "gradient, staggered plain": ['model.regularisation="gradient"', 'solver.scheme="staggered"',
                                   'solver.damage_acceleration="none"'],
     "gradient, monolithic Newton": ['model.regularisation="gradient"', 'solver.scheme="newton"'],
+    "gradient, IMPL-EX": ['model.regularisation="gradient"', 'solver.scheme="implex"'],
     "integral, staggered + Anderson": ['model.regularisation="integral"'],
     "integral, staggered plain": ['model.regularisation="integral"',
                                   'solver.damage_acceleration="none"'],
+    "integral, IMPL-EX": ['model.regularisation="integral"', 'solver.scheme="implex"'],
 }
 SIZES = (0.01, 0.005, 0.0025, 0.00125)
 REFERENCES = {"gradient": ("gradient, monolithic Newton", 0.000625),

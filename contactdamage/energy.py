@@ -232,8 +232,7 @@ class EnergyBalance:
         its size).
         """
         eta = self._scalar(self._remainder)
-        dissipated = self._scalar(self._dissipation)
-        measure = self.damage + dissipated + tolerance * self._scalar(self._stored)
+        dissipated, measure = self._measure(tolerance)
         if eta <= tolerance * dissipated or self.remainder + eta <= tolerance * measure:
             return ""
         return (f"the step's energy remainder, {eta:.3g} J, is above solver.energy_tolerance "
@@ -245,9 +244,13 @@ class EnergyBalance:
         ``D~`` the extrapolated damage it was solved with, and what it is measured against:
         the damage dissipation so far and of the step, plus ``tolerance * Psi`` (which lets
         the step where damage starts pass when it is small). Collective."""
-        measure = (self.damage + self._scalar(self._dissipation)
-                   + tolerance * self._scalar(self._stored))
-        return self._scalar(self._lag), measure
+        return self._scalar(self._lag), self._measure(tolerance)[1]
+
+    def _measure(self, tolerance: float) -> tuple[float, float]:
+        """The damage dissipation of the step just solved, and what a step's error is
+        measured against: ``Phi_d`` after it plus ``tolerance * Psi``. Collective."""
+        dissipated = self._scalar(self._dissipation)
+        return dissipated, self.damage + dissipated + tolerance * self._scalar(self._stored)
 
     def record(self) -> Energies:
         """Add the step just committed. Collective."""

@@ -7,8 +7,9 @@ refined at the contact (``geometry.fine_size``) and run as a user runs it a seco
 times; fields and plots off), each case in a process of its own so that its peak memory
 is its own:
 
-* ``MUMPS``: the default: an LU factorisation, kept while the Jacobian changes only in a
-  few contact dofs (exact low-rank updates, ``solver.kept_rank``, docs/solver.md);
+* ``MUMPS``: ``solver.linear_solver = "mumps"`` (what ``"auto"`` takes below 7e5 dofs): an
+  LU factorisation, kept while the Jacobian changes only in a few contact dofs (exact
+  low-rank updates, ``solver.kept_rank``, docs/solver.md);
 * ``MUMPS-refactor``: ``solver.kept_rank = 0``, a factorisation per Newton iteration (the
   baseline of the updates, in the same run);
 * ``BoomerAMG``: ``solver.linear_solver = "amg"``: GMRES on hypre's BoomerAMG with HMIS
@@ -47,8 +48,8 @@ import numpy as np
 
 SIZES = (1.25e-4, 4.5e-5, 2.25e-5, 1.2e-5)  # element size at the contact (m)
 SOLVERS = {
-    "MUMPS": ([], {}),
-    "MUMPS-refactor": (["solver.kept_rank=0"], {}),
+    "MUMPS": (['solver.linear_solver="mumps"'], {}),
+    "MUMPS-refactor": (['solver.linear_solver="mumps"', "solver.kept_rank=0"], {}),
     "BoomerAMG": (['solver.linear_solver="amg"'], {}),
     "BoomerAMG-defaults": (['solver.linear_solver="gamg"'],
                            {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
@@ -209,7 +210,7 @@ def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
         pairs = [(r, direct[r["ranks"], r["fine_size"]]) for r in rows
                  if r["solver"] == solver and (r["ranks"], r["fine_size"]) in direct]
         if pairs:
-            lines += ["", f"Wall time of {solver} ({what}) over MUMPS (the default), the same "
+            lines += ["", f"Wall time of {solver} ({what}) over MUMPS, the same "
                       "ranks and size:", ""]
             lines += [f"- {r['dofs']} dofs, {r['ranks']} rank(s): "
                       f"{r['wall_s'] / base['wall_s']:.2f}" for r, base in pairs]

@@ -63,6 +63,7 @@ import ufl
 from dolfinx import fem
 
 from contactdamage import compat
+from contactdamage.friction import NORM_GUARD
 
 
 @dataclass
@@ -120,6 +121,51 @@ def _interface_forms(contact, thickness):
             resultants.append((obstacle, [fem.form(traction[i] * thickness * ds)
                                           for i in range(len(obstacle.motion))]))
     return normal_energy, other_energy, dissipation, penalty_normal, resultants
+
+
+def displacement_potential(problem):
+    """The potential ``Pi(u)`` whose gradient is the displacement residual with the damage
+    frozen: a merit for the energy line search of a failed Newton solve
+    (:class:`contactdamage.solver.SecondTry`), or None where the residual has none.
+
+    ``Pi = Psi(u; D) - W_load(u) + sum_pairs int (1/2 k <-g>_+^2 + phi(x)) t ds``, with the
+    pressure load's work ``W_load`` and, on a frictional pair, the regularised Coulomb
+    potential of the step's trial traction ``x``: ``|x|^2 / (2 k)`` inside the disc of radius
+    ``r = mu p``, ``(r |x| - r^2 / 2) / k`` outside. Its gradient at fixed ``r`` is the
+    residual (``-proj_r(x)`` is the derivative of ``phi``); ``r`` follows the pressure of the
+    iterate and is not differentiated, so with friction ``Pi`` is a merit, not a variational
+    principle (Coulomb's law has none). None under a Newton scheme (D follows u: the
+    residual is not the gradient of ``Psi``) or with a Nitsche pair (no potential for
+    ``theta != 1``).
+    """
+    p = problem
+    if p.newton:
+        return None
+    contacts = [c for c in (p.contact, p.pairing) if c is not None]
+    if any(pair.spec.method != "penalty" for c in contacts for pair in c.pairs):
+        return None
+    t = p.thickness
+    total = sum((1 - p.D) * 0.5 * ufl.inner(p.effective_stress(p.u, b.params),
+                                            ufl.sym(ufl.grad(p.u))) * t * p.dx(b.tag)
+                for b in p.bodies)
+    lo = p.scene.loading
+    if lo.kind == "pressure":  # the residual's + p n . v: its potential + p n . u
+        n = ufl.FacetNormal(p.mesh)
+        tag = p.mesh_data.boundaries[lo.group]
+        total += p.load_scale * lo.value * ufl.dot(n, p.u) * t * p.ds(tag)
+    for c in contacts:
+        for pair in c.pairs:
+            k = pair.stiffness
+            penetration = ufl.conditional(ufl.le(pair.gap, 0), -pair.gap, 0)
+            total += 0.5 * k * penetration**2 * t * pair.ds
+            if pair.spec.friction > 0:
+                x, r = pair.friction_trial, pair.mu_p
+                xx = ufl.dot(x, x)
+                norm = ufl.sqrt(xx + (NORM_GUARD * c.E) ** 2)
+                phi = ufl.conditional(ufl.le(xx, r * r), xx / (2 * k),
+                                      (r * norm - 0.5 * r * r) / k)
+                total += phi * t * pair.ds
+    return fem.form(total)
 
 
 def _form(expression):

@@ -86,6 +86,31 @@ AMG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 200, "ksp_rtol": 1e-8,
                "pc_hypre_boomeramg_interp_type": "ext+i",
                "pc_hypre_boomeramg_P_max": 4, "pc_hypre_boomeramg_agg_nl": 1}
 ITERATIVE = ("gamg", "amg")
+# solver.linear_solver = "auto" (the default) takes BoomerAMG from this many dofs on 2 ranks
+# or more where every body is elastic, MUMPS otherwise. On Hertz its time over MUMPS's, on 2
+# ranks, is 1.19 at 3.6e5 dofs, 0.86 at 1.25e6 and 0.76 at 2.8e6, with half the memory
+# (benchmarks/results/scaling_amg.md, scaling_amg_large.md; 0.89 and 0.76 again in
+# scaling_amg_auto.md): the log-linear crossing of the first two is near 7e5. Serially MUMPS
+# is ahead at every size measured (1.23 at 1.25e6 dofs); a damaging body's Jacobian was not
+# measured under AMG.
+AMG_FROM_DOFS = 700_000
+
+
+def _every_body_elastic(scene) -> bool:
+    """Whether every material of ``scene`` is elastic (``elastic = true``)."""
+    from contactdamage.scene import ElasticParameters
+
+    return all(isinstance(p, ElasticParameters) for p in scene.materials.values())
+
+
+def solver_kind(scene, num_dofs: int, ranks: int) -> str:
+    """``solver.linear_solver`` of ``scene``, with ``"auto"`` resolved for a problem of
+    ``num_dofs`` displacement dofs on ``ranks`` ranks (see :data:`AMG_FROM_DOFS`)."""
+    kind = scene.solver.linear_solver
+    if kind != "auto":
+        return kind
+    large = ranks >= 2 and num_dofs >= AMG_FROM_DOFS
+    return "amg" if large and _every_body_elastic(scene) else "mumps"
 
 
 def direct_options(kind: str) -> dict:
@@ -490,32 +515,29 @@ def kept_rank(scene) -> int:
     where every body is elastic, 0 where one can damage (its Jacobian changes between
     solves wherever damage grows, and at 1e4-1e5 dofs the updates cost as much as they
     save there: docs/solver.md)."""
-    from contactdamage.scene import ElasticParameters
-
     rank = scene.solver.kept_rank
     if rank >= 0:
         return rank
-    elastic = all(isinstance(p, ElasticParameters) for p in scene.materials.values())
-    return AUTO_RANK if elastic else 0
+    return AUTO_RANK if _every_body_elastic(scene) else 0
 
 
-def configure(ksp: PETSc.KSP, prefix: str, scene) -> KeptFactorisation | None:
-    """Make ``ksp`` keep its factorisation between solves as the ``scene``'s solver settings
-    say (``refactor_iterations`` and :func:`kept_rank` 0: count its solves, each with a
-    factorisation of its own), unless the linear solver is iterative or the user set
-    ``-<prefix>ksp_type``.
+def configure(ksp: PETSc.KSP, prefix: str, problem) -> KeptFactorisation | None:
+    """Make ``ksp`` keep its factorisation between solves as the ``problem``'s solver
+    settings say (``refactor_iterations`` and :func:`kept_rank` 0: count its solves, each
+    with a factorisation of its own), unless its linear solver (``problem.linear_solver``)
+    is iterative or the user set ``-<prefix>ksp_type``.
 
     Returns:
         The context (its ``counts`` and ``set_atol``), or None where the KSP is left as it
         is.
     """
-    solver = scene.solver
-    if solver.linear_solver in ITERATIVE:
+    scene, kind = problem.scene, problem.linear_solver
+    if kind in ITERATIVE:
         return None
     if PETSc.Options().hasName(prefix + "ksp_type"):
         return None
-    context = KeptFactorisation(ksp.getComm(), prefix, solver.linear_solver,
-                                solver.refactor_iterations, kept_rank(scene))
+    context = KeptFactorisation(ksp.getComm(), prefix, kind,
+                                scene.solver.refactor_iterations, kept_rank(scene))
     ksp.setType(PETSc.KSP.Type.PYTHON)
     ksp.setPythonContext(context)
     ksp.getPC().setType(PETSc.PC.Type.NONE)  # the context's own PC factorises

@@ -39,6 +39,9 @@ STRAIN_STATES = ("3d", "plane_strain", "plane_stress")
 # CyclingPoints: the flips between "damage grows" and "damage held" within one step after
 # which a point's damage is held.
 CYCLING_FLIPS = 4
+# CyclingPoints: a held point whose bracket (held values whose gaps to the law had opposite
+# signs) is narrower than this sits at a jump of its law, which no held value meets better.
+JUMP_WIDTH = 1e-6
 
 
 class MazarsRangeWarning(UserWarning):
@@ -490,8 +493,28 @@ class CyclingPoints:
 
     def gap(self) -> float:
         """The largest gap between a held value and the point law, at the last hold()."""
-        held = self.held
-        return float(np.max(np.abs(self.free[held] - self.value[held]), initial=0.0))
+        return self._largest_gap(self.held)
+
+    def _largest_gap(self, points: np.ndarray) -> float:
+        return float(np.max(np.abs(self.free[points] - self.value[points]), initial=0.0))
+
+    def at_jump(self) -> np.ndarray:
+        """The held points whose law jumps across their held value: their bracket has shrunk
+        below :data:`JUMP_WIDTH` with the gap still on both sides of it (mask).
+
+        The law answers a held value through the whole solve, in which other points, contact
+        nodes and frictional ones switch; where one switches as the held value moves by a
+        rounding error, the gap changes sign without passing zero. The held value then lies
+        between the law's values on either side of it (the fixed point v = f(v) of a map
+        with a jump, in the sense of its convex hull), and no further search moves it.
+        """
+        pos, neg = self.bracket
+        return self.held & (np.abs(pos - neg) <= JUMP_WIDTH)  # False where either is NaN
+
+    def open_gap(self) -> float:
+        """:meth:`gap` over the held points not :meth:`at_jump`: what the search of
+        :meth:`settle` can still close."""
+        return self._largest_gap(self.held & ~self.at_jump())
 
     def hold(self, trial: MazarsState, committed: MazarsState) -> np.ndarray:
         """Count the flips of ``trial``, hold the cycling points and write their held

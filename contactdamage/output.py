@@ -350,6 +350,7 @@ class ResultsWriter:
             "factorisations": result.linear.factorisations,
             "kept_updates": result.linear.updates,
             "regularisation": p.scene.model.regularisation,
+            "linear_solver": p.linear_solver,  # "auto" resolved
             "num_dofs": p.num_dofs(),
             "num_cells": p.mesh.topology.index_map(p.mesh.topology.dim).size_global,
             "mpi_size": self.comm.size,

@@ -23,7 +23,7 @@ import ufl
 from dolfinx import fem
 from dolfinx import mesh as dmesh
 
-from contactdamage import compat, contact, mazars, pairing
+from contactdamage import compat, contact, linear, mazars, pairing
 from contactdamage.damage_state import DamageState
 from contactdamage.geometry import MeshData
 from contactdamage.nonlocal_ import GradientSmoother, make_regularisation
@@ -144,6 +144,8 @@ class DamageProblem:
 
         self.V = compat.vector_space(msh, scene.model.degree)
         self.u = fem.Function(self.V, name="displacement")
+        # solver.linear_solver with "auto" resolved for this size and rank count.
+        self.linear_solver = linear.solver_kind(scene, self.num_dofs(), self.comm.size)
         self.qdeg = quadrature_degree(msh.topology.cell_name(), scene.model.degree)
         self.Q = compat.quadrature_space(msh, self.qdeg)
         self.qpoints, self.qweights = compat.quadrature_points(msh, self.qdeg)
@@ -525,16 +527,18 @@ class DamageProblem:
             self.contact.friction.predict(lam, target)
         self.state.begin_step()
 
-    def held_points(self) -> tuple[int, float]:
-        """The points held at a kink of the damage law (all ranks, owned points), and the
-        largest gap between a held damage and the point law (see
-        :class:`mazars.CyclingPoints`), at the last damage update."""
+    def held_points(self) -> tuple[int, float, float]:
+        """The points held at a kink of the damage law (all ranks, owned points), the
+        largest gap between a held damage and the point law, and the largest one that the
+        held values' search can still close (the points at a jump of their law left out:
+        :meth:`mazars.CyclingPoints.at_jump`), at the last damage update."""
         if not self.newton:
-            return 0, 0.0
+            return 0, 0.0, 0.0
         cycling = self.state.cycling
         held = cycling.held[:self.num_owned_points]
         count = self.comm.allreduce(int(held.sum()), op=MPI.SUM)
-        return count, self.comm.allreduce(cycling.gap(), op=MPI.MAX)
+        gap = self.comm.allreduce(cycling.gap(), op=MPI.MAX)
+        return count, gap, self.comm.allreduce(cycling.open_gap(), op=MPI.MAX)
 
     def settle_held_points(self) -> None:
         """After a converged solve: hold the held points at what their law gives there."""

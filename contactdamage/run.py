@@ -219,6 +219,9 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
             saved.state.close()
         log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
             f"results in {out_dir}" + (f", continued from step {saved.step}" if saved else ""))
+        if scene.solver.linear_solver == "auto" and problem.linear_solver != "mumps":
+            log(f"linear solver: {problem.linear_solver} (solver.linear_solver = \"auto\": "
+                f"elastic bodies, {problem.num_dofs()} dofs on {comm.size} ranks)")
         if hasattr(problem.regularisation, "describe"):
             log(problem.regularisation.describe())
         records = stepper.history  # the steps done, should the solver not return

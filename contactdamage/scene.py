@@ -159,7 +159,7 @@ class Solver:
     snes_rtol: float = 1e-10
     snes_atol: float = 1e-12
     snes_max_it: int = 25
-    linear_solver: str = "mumps"
+    linear_solver: str = "auto"
     refactor_iterations: int = 0
     kept_rank: int = -1  # -1: linear.AUTO_RANK where every body is elastic, else 0
     scheme: str = "staggered"
@@ -356,7 +356,7 @@ DIAGONALS = ("left", "right", "alternate")
 HYPOTHESES = ("plane_stress", "plane_strain", "3d")
 REGULARISATIONS = ("local", "gradient", "integral")
 LOAD_KINDS = ("displacement", "pressure", "none")
-LINEAR_SOLVERS = ("mumps", "lu", "gamg", "amg")
+LINEAR_SOLVERS = ("auto", "mumps", "lu", "gamg", "amg")
 PRESETS = {"compression": mazars.COMPRESSION, "tension": mazars.TENSION}
 
 

@@ -21,8 +21,9 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 import dolfinx.fem.petsc as fem_petsc
+from dolfinx import fem
 
-from contactdamage import compat, linear, rigid_modes
+from contactdamage import compat, energy, linear, mazars, rigid_modes
 from contactdamage.problem import DamageProblem
 
 
@@ -208,6 +209,41 @@ def _newton_snes(comm, prefix: str, function: tuple, jacobian: tuple, solver,
     return snes
 
 
+def _run_newton(snes: PETSc.SNES, test: NewtonTest, kept: linear.KeptFactorisation | None,
+                solver, x: PETSc.Vec, scale: float) -> tuple[int, int]:
+    """Solve ``snes`` from ``x`` (in place) with its absolute tolerance, and that of its kept
+    factorisation ``kept`` (or None), set for internal forces of norm ``scale``: a good
+    predictor can start SNES at a residual that a fixed relative tolerance could never
+    reduce further. Returns SNES's converged reason and iteration count."""
+    test.set_scale(solver, scale)
+    snes.setTolerances(atol=test.atol)
+    if kept is not None:
+        kept.set_atol(test.atol)
+    compat.snes_solve(snes, x)
+    return snes.getConvergedReason(), snes.getIterationNumber()
+
+
+def _run_newton_and_tries(name: str, snes: PETSc.SNES, test: NewtonTest,
+                          kept: linear.KeptFactorisation | None, tries: list[SecondTry],
+                          solver, x: PETSc.Vec, scale: float) -> tuple[int, int, str]:
+    """:func:`_run_newton`, then each of ``tries`` (:class:`SecondTry`) from the same guess
+    until one converges. Returns the last converged reason, the iterations of them all and
+    their outcomes in words (``name`` the first's)."""
+    guess = x.copy() if tries else None
+    reason, iterations = _run_newton(snes, test, kept, solver, x, scale)
+    message = f"{name} " + test.describe(reason, iterations)
+    for further in tries:
+        if reason > 0:
+            break
+        guess.copy(x)  # start again from the same guess
+        reason, its, words = further.solve(x, scale)
+        iterations += its
+        message += "; then the " + words
+    if guess is not None:
+        guess.destroy()
+    return reason, iterations, message
+
+
 # A sliding mode is singular when the Jacobian's stiffness along it, relative to its
 # diagonal there, is below this: one sticking contact node gives about k w / (N E t) >= 1e-4
 # for N <= 1e6 nodes (k = gamma E / h, gamma >= 1), and a mode that only slipping nodes
@@ -260,8 +296,6 @@ class SlidingModeSearch:
     def displacement_modes(problem: DamageProblem) -> tuple[list[PETSc.Vec], float]:
         """The sliding modes as unit vectors of the displacement's dofs, and the scene's
         size (none when nothing slides)."""
-        from dolfinx import fem
-
         values, size = rigid_modes.sliding_modes(problem)
         modes = []
         for mode_values in values:
@@ -369,6 +403,71 @@ class SlidingModeSearch:
             vec.destroy()
 
 
+class SecondTry:
+    """A further try of a contact Newton solve that failed, on the same residual and
+    Jacobian, from the same guess, with four times the iterations.
+
+    With a potential (:func:`contactdamage.energy.displacement_potential`), Newton with a
+    backtracking line search on it: where slip leaves a motion to a few elements (a block
+    held at one corner on a low-friction base), full Newton updates slide it to and fro
+    across the nodes' stick windows, and the energy is what tells a shorter update that
+    lands between them (docs/stability.md, 16). Without one, a trust-region Newton
+    (the eccentric blocks, section 10).
+
+    Args:
+        problem: The problem (its communicator and scene's solver settings).
+        prefix: PETSc options prefix of this SNES (``cd_fallback_`` ...).
+        function: ``(callback, vector)`` of the residual.
+        jacobian: ``(callback, matrix)`` of the Jacobian.
+        defaults: The first try's options.
+        potential: A compiled form of the potential, or None.
+    """
+
+    def __init__(self, problem: DamageProblem, prefix: str, function: tuple, jacobian: tuple,
+                 defaults: dict, potential=None):
+        s = problem.scene.solver
+        self.problem = problem
+        self.scene_solver = s
+        self.potential = potential
+        self.snes = _newton_snes(problem.comm, prefix, function, jacobian, s, 4 * s.snes_max_it)
+        if potential is None:
+            self.name = "trust-region"
+            options = {**defaults, "snes_type": "newtontr"}
+        else:
+            self.name = "energy line-search"
+            options = {**defaults, "snes_type": "newtonls", "snes_linesearch_type": "bt"}
+            self.snes.setObjective(self._objective)
+        _set_from_options(self.snes, prefix, options)
+        self.test = DisplacementSolver.convergence_test(prefix, defaults)
+        self.snes.setConvergenceTest(self.test)
+        # Its short steps change the Jacobian least of all.
+        self.kept = linear.configure(self.snes.getKSP(), prefix, problem)
+
+    def _objective(self, snes, x: PETSc.Vec) -> float:
+        """The potential at ``x`` (which becomes the problem's ``u``)."""
+        p = self.problem
+        x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        x.copy(compat.petsc_vec(p.u))
+        compat.scatter_forward(p.u)
+        p._follow_state()
+        return p.comm.allreduce(fem.assemble_scalar(self.potential), op=MPI.SUM)
+
+    def solve(self, x: PETSc.Vec, scale: float) -> tuple[int, int, str]:
+        """Solve from ``x`` (in place) with the absolute tolerance of the force ``scale``.
+
+        Returns:
+            SNES's converged reason, its iteration count and the outcome in words.
+        """
+        if self.potential is not None:
+            # The potential measures admissible states: the updates then keep the supports.
+            compat.set_bc(x, self.problem.bcs)
+        reason, its = _run_newton(self.snes, self.test, self.kept, self.scene_solver, x, scale)
+        return reason, its, f"{self.name} " + self.test.describe(reason, its)
+
+    def destroy(self) -> None:
+        self.snes.destroy()
+
+
 class DisplacementSolver:
     """PETSc SNES on the displacement residual of a problem (damage frozen, or following u
     under a Newton scheme).
@@ -389,14 +488,14 @@ class DisplacementSolver:
         self.snes = _newton_snes(problem.comm, prefix, (self._residual, self.b),
                                  (self._jacobian, self.A), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
-                    **linear.direct_options(s.linear_solver)}
+                    **linear.direct_options(problem.linear_solver)}
         if problem.has_contact:
             # Contact makes this a semismooth Newton on the active set: an iterate that
             # changes the set can raise |F| far past PETSc's divergence test (1e4 x |F0|)
             # and still converge in a few steps; backtracking on |F| stalls at the kinks.
             defaults["snes_divergence_tolerance"] = -1
         _set_from_options(self.snes, prefix, defaults)
-        self.kept = linear.configure(self.snes.getKSP(), prefix, problem.scene)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, problem)
         self.test = self.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         modes, size = SlidingModeSearch.displacement_modes(problem)
@@ -405,23 +504,21 @@ class DisplacementSolver:
             self.sliding = SlidingModeSearch(lambda x, F: self._residual(None, x, F), self.A,
                                              modes, size, self.test)
             self.snes.setLineSearchPreCheck(self.sliding)
-        self.fallback = None
-        self.fallback_kept = None
+        self.fallbacks = []
+        callbacks = ((self._residual, self.b), (self._jacobian, self.A))
         if problem.has_contact:
             # Semismooth Newton without a line search is fast on contact, but it can
-            # oscillate when slip leaves a body held by a few sticking nodes (a near-free
-            # rigid motion; the eccentric blocks at mu = 0.1): a trust-region Newton is the
-            # second try of a step before it is cut (prefix cd_fallback_).
-            self.fallback = _newton_snes(problem.comm, prefix + "fallback_",
-                                         (self._residual, self.b), (self._jacobian, self.A),
-                                         s, 4 * s.snes_max_it)
-            _set_from_options(self.fallback, prefix + "fallback_",
-                              {**defaults, "snes_type": "newtontr"})
-            self.fallback_test = self.convergence_test(prefix + "fallback_", defaults)
-            self.fallback.setConvergenceTest(self.fallback_test)
-            # Its short steps change the Jacobian least of all.
-            self.fallback_kept = linear.configure(self.fallback.getKSP(), prefix + "fallback_",
-                                                  problem.scene)
+            # oscillate: where slip leaves a body held by a few sticking nodes (a near-free
+            # rigid motion; the eccentric blocks at mu = 0.1) a trust-region Newton gets
+            # through (prefix cd_fallback_), where it leaves one held at a single corner
+            # (the punch on a base of low friction) an energy line search (cd_energy_).
+            # They are the further tries of a step before it is cut.
+            potential = energy.displacement_potential(problem)
+            if potential is not None:
+                self.fallbacks.append(SecondTry(problem, prefix + "energy_", *callbacks,
+                                                defaults, potential))
+            self.fallbacks.append(SecondTry(problem, prefix + "fallback_", *callbacks,
+                                            defaults))
 
     @staticmethod
     def convergence_test(prefix: str, defaults: dict) -> NewtonTest:
@@ -445,32 +542,9 @@ class DisplacementSolver:
         """
         u_vec = compat.petsc_vec(self.problem.u)
         u_vec.copy(self.x)
-        # The absolute tolerance follows the size of the forces: a good predictor can start
-        # SNES at a residual that a fixed relative tolerance could never reduce further.
-        s = self.problem.scene.solver
-        scale = self.internal_force_norm()
-        self.test.set_scale(s, scale)
-        self.snes.setTolerances(atol=self.test.atol)
-        if self.kept is not None:
-            self.kept.set_atol(self.test.atol)
-        guess = self.x.copy() if self.fallback is not None else None
-        compat.snes_solve(self.snes, self.x)
-        reason = self.snes.getConvergedReason()
-        iterations = self.snes.getIterationNumber()
-        message = "displacement " + self.test.describe(reason, iterations)
-        if reason <= 0 and self.fallback is not None:
-            guess.copy(self.x)  # start again from the same guess
-            self.fallback_test.set_scale(s, scale)
-            self.fallback.setTolerances(atol=self.fallback_test.atol)
-            if self.fallback_kept is not None:
-                self.fallback_kept.set_atol(self.fallback_test.atol)
-            compat.snes_solve(self.fallback, self.x)
-            reason = self.fallback.getConvergedReason()
-            its = self.fallback.getIterationNumber()
-            iterations += its
-            message += "; then the trust-region " + self.fallback_test.describe(reason, its)
-        if guess is not None:
-            guess.destroy()
+        reason, iterations, message = _run_newton_and_tries(
+            "displacement", self.snes, self.test, self.kept, self.fallbacks,
+            self.problem.scene.solver, self.x, self.internal_force_norm())
         if reason <= 0:
             raise StepFailure(message)
         self.x.copy(u_vec)
@@ -478,8 +552,8 @@ class DisplacementSolver:
         return iterations
 
     def linear_contexts(self) -> tuple:
-        """The kept-factorisation contexts of its SNES and of the trust-region fallback."""
-        return self.kept, self.fallback_kept
+        """The kept-factorisation contexts of its SNES and of its further tries."""
+        return (self.kept, *(f.kept for f in self.fallbacks))
 
     # --- the state as one vector, for the bordered Newton of DissipationControl ---------
 
@@ -516,8 +590,8 @@ class DisplacementSolver:
 
     def destroy(self) -> None:
         self.snes.destroy()
-        if self.fallback is not None:
-            self.fallback.destroy()
+        for fallback in self.fallbacks:
+            fallback.destroy()
         if self.sliding is not None:
             self.sliding.destroy()
         self.A.destroy()
@@ -571,9 +645,9 @@ class MonolithicSolver:
                                  (self._jacobian, self.J), s, s.snes_max_it)
         defaults = {"snes_type": "newtonls", "snes_linesearch_type": "basic",
                     "snes_divergence_tolerance": -1,
-                    **linear.direct_options(s.linear_solver)}
+                    **linear.direct_options(problem.linear_solver)}
         _set_from_options(self.snes, prefix, defaults)
-        self.kept = linear.configure(self.snes.getKSP(), prefix, problem.scene)
+        self.kept = linear.configure(self.snes.getKSP(), prefix, problem)
         self.test = d.convergence_test(prefix, defaults)
         self.snes.setConvergenceTest(self.test)
         self.sliding = None
@@ -587,6 +661,11 @@ class MonolithicSolver:
             self.sliding = SlidingModeSearch(lambda x, F: self._residual(None, x, F), self.J,
                                              modes, d.sliding.size, self.test)
             self.snes.setLineSearchPreCheck(self.sliding)
+        self.fallbacks = []
+        if problem.has_contact:  # as the displacement Newton's (prefix cd_mono_fallback_)
+            self.fallbacks.append(SecondTry(problem, prefix + "fallback_",
+                                            (self._residual, self.F), (self._jacobian, self.J),
+                                            defaults))
 
     def _assemble_coupling(self) -> None:
         j_ue, j_eu, _ = self.problem.coupling_forms
@@ -633,25 +712,20 @@ class MonolithicSolver:
         Raises:
             StepFailure: Newton failed.
         """
-        d = self.displacement
         self._pack()
-        self.test.set_scale(self.problem.scene.solver, d.internal_force_norm())
-        self.snes.setTolerances(atol=self.test.atol)
-        if self.kept is not None:
-            self.kept.set_atol(self.test.atol)
-        compat.snes_solve(self.snes, self.x)
-        reason = self.snes.getConvergedReason()
-        iterations = self.snes.getIterationNumber()
+        reason, iterations, message = _run_newton_and_tries(
+            "coupled", self.snes, self.test, self.kept, self.fallbacks,
+            self.problem.scene.solver, self.x, self.displacement.internal_force_norm())
         if reason <= 0:  # the stepper restores u and eps_bar (problem.restore_history)
-            raise StepFailure("coupled " + self.test.describe(reason, iterations))
+            raise StepFailure(message)
         self._split(self.x)
         self._x_u.copy(compat.petsc_vec(self.problem.u))
         compat.scatter_forward(self.problem.u)
         return iterations
 
     def linear_contexts(self) -> tuple:
-        """The kept-factorisation context of its SNES."""
-        return (self.kept,)
+        """The kept-factorisation contexts of its SNES and of its second try."""
+        return (self.kept, *(f.kept for f in self.fallbacks))
 
     def state_vector(self) -> PETSc.Vec:
         """A copy of the current state (u, eps_bar)."""
@@ -691,6 +765,8 @@ class MonolithicSolver:
             obj.destroy()
         if self.sliding is not None:
             self.sliding.destroy()
+        for fallback in self.fallbacks:
+            fallback.destroy()
         self.displacement.destroy()
 
 
@@ -740,8 +816,8 @@ class DissipationControl:
         x.destroy()
         self.ksp = PETSc.KSP().create(problem.comm)
         self.ksp.setOptionsPrefix(prefix)
-        _set_from_options(self.ksp, prefix, linear.direct_options(s.linear_solver))
-        self.kept = linear.configure(self.ksp, prefix, problem.scene)
+        _set_from_options(self.ksp, prefix, linear.direct_options(problem.linear_solver))
+        self.kept = linear.configure(self.ksp, prefix, problem)
         self.test = NewtonTest(-1.0)
         self.residuals: list[tuple[float, float]] = []
         # An iterate that dissipates next to nothing may not change the load factor by more
@@ -1179,16 +1255,23 @@ def hold_sweeps(problem: DamageProblem):
     solves the step again at each yield.
 
     Raises:
-        StepFailure: They still disagree after :data:`HOLD_SWEEPS` solves (the step is cut
-            or handed to dissipation control, as any failed step).
+        StepFailure: They still disagree after :data:`HOLD_SWEEPS` solves, or at once where
+            every point that disagrees sits at a jump of its law, which no further solve
+            closes (the step is cut or handed to dissipation control, as any failed step).
     """
     for _ in range(HOLD_SWEEPS):
-        count, gap = problem.held_points()
+        count, gap, open_gap = problem.held_points()
         if count == 0 or gap <= HOLD_TOLERANCE:
             return
+        if open_gap <= HOLD_TOLERANCE:
+            raise StepFailure(
+                f"{count} points held at a kink of the damage law: those still up to "
+                f"{gap:.1e} from their law sit where it jumps (the step's solution answers a "
+                f"change of {mazars.JUMP_WIDTH:.0e} in their damage with another point's, "
+                "a contact's or a friction node's switch), which no held damage settles")
         problem.settle_held_points()
         yield
-    count, gap = problem.held_points()
+    count, gap, _ = problem.held_points()
     if count and gap > HOLD_TOLERANCE:
         raise StepFailure(f"{count} points held at a kink of the damage law were still "
                           f"{gap:.1e} from their law after {HOLD_SWEEPS} solves")

@@ -195,9 +195,9 @@ def _frozen_damage_hint(history: list[StepRecord]) -> str:
     that solve is the contact and friction problem of an elastic body."""
     d_max = history[-1].D_max if history else 0.0
     return (f"; IMPL-EX solves each step with its damage frozen (D_max {d_max:.3g}), so it is "
-            "the contact and friction solve alone that failed: where a band of damage near "
-            "D_max leaves a part held mostly by friction (the fields of the last step show "
-            "it), its stick-slip set can cycle (docs/stability.md, 15)")
+            "the contact and friction solve alone that failed: where nearly every contact "
+            "node slips and only a point support or a few sticking nodes resist a body's "
+            "sliding, Newton can slide it to and fro (docs/stability.md, 16)")
 
 
 def _give_up(size: float, cuts_in_a_row: int, total_cuts: int, max_cuts: int) -> str:
@@ -794,7 +794,7 @@ class Stepper:
         disp, force = p.load_point()
         d_max = p.largest(p.state.committed.D)
         e = self.balance.record()
-        held, gap = p.held_points()
+        held, gap, _ = p.held_points()
         return StepRecord(self.path.step, self.path.lam, disp, force, iterations, snes_its,
                           d_max, wall_time, self.path.control(), e.external_work,
                           e.stored_energy, e.contact_energy, e.damage_dissipation,

@@ -246,6 +246,22 @@ def test_amg_gives_the_direct_solution(kind):
         assert amg[name] == pytest.approx(value, abs=1e-9), name
 
 
+def test_auto_linear_solver_takes_amg_on_several_ranks_past_its_size(monkeypatch):
+    """``linear_solver = "auto"`` (the default) with its size threshold brought down to
+    Hertz's: BoomerAMG on 2 ranks (MUMPS serially), which reaches MUMPS's answer as in
+    test_amg_gives_the_direct_solution."""
+    from contactdamage import linear
+
+    monkeypatch.setattr(linear, "AMG_FROM_DOFS", 1000)
+    problem = solved(load_scene("hertz", QUIET))
+    assert problem.linear_solver == ("amg" if MPI.COMM_WORLD.size >= 2 else "mumps")
+    auto = hertz_study.errors(problem)
+    direct = hertz_study.errors(solved(load_scene("hertz", ['solver.linear_solver="mumps"']
+                                                  + QUIET)))
+    for name, value in direct.items():
+        assert auto[name] == pytest.approx(value, abs=1e-9), name
+
+
 # --- bad input -----------------------------------------------------------------------------------
 
 BAD = [

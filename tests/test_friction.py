@@ -168,3 +168,70 @@ def test_bad_two_stage_keys_give_one_line_error(tmp_path, capsys, addition, expe
     err = stderr_once(capsys).strip()
     assert len(err.splitlines()) == 1, err
     assert err.startswith(f"error: {expected}"), err
+
+
+@pytest.mark.parametrize("name, overrides", [
+    # A rigid plane with friction and a rigid circle: the punch, elastic.
+    ("punch", ["materials.block.elastic=true", "geometry.mesh_size=0.02",
+               "contact.0.friction=0.1", 'model.regularisation="local"']),
+    # A pressure load and two bodies in contact (frictionless: see below).
+    ("eccentric_blocks", ["contact.0.friction=0", "contact.1.friction=0"]),
+])
+def test_displacement_potential_is_the_residuals_potential(name, overrides):
+    """The merit of the energy line search (energy.displacement_potential): its central
+    differences along a direction equal the residual's work along it, in a state with
+    penetration at every contact and (punch) a base that slips everywhere. The friction
+    radius mu p is not differentiated (docs/stability.md, 16): the punch's direction leaves
+    the base's normal components alone, so that p, and the radius, stay fixed along it."""
+    from dolfinx import fem
+
+    from contactdamage import compat, energy
+    from contactdamage.solver import DisplacementSolver
+
+    scene = load_scene(name, ["output.fields=false", "output.plots=false", *overrides])
+    problem = DamageProblem(scene, build_mesh(scene.geometry, MPI.COMM_WORLD, gdim=2))
+    solver = DisplacementSolver(problem)
+    problem.set_load(0.5)
+    form = energy.displacement_potential(problem)
+    assert form is not None
+    V = problem.V
+    x = V.tabulate_dof_coordinates()[:, :2]
+    # Squeezed down by 1 um at the base and 1e-3 of the height over the block (the upper
+    # block 1 um more), stretched and sheared sideways: every contact penetrated, the base's
+    # nodes slipping.
+    u = problem.u.x.array.reshape(-1, 2)
+    u[:, 0] = 2e-5 * x[:, 0] + 1e-5 * x[:, 1] + 1e-6
+    u[:, 1] = -1e-6 - 1e-3 * x[:, 1]
+    for body in problem.bodies:
+        if body.name == "upper":  # 1 um into the lower block
+            u[compat.dofmap_array(V)[body.cells].ravel(), 1] -= 1e-6
+    held = np.concatenate([np.zeros(0, dtype=np.int32),
+                           *(bc.dof_indices()[0] for bc in problem.bcs)])
+    problem.u.x.array[held] = 0.0
+    state = compat.petsc_vec(problem.u).copy()
+    rng = np.random.default_rng(3)
+    direction = state.duplicate()
+    values = rng.standard_normal(direction.getLocalSize()).reshape(-1, 2)
+    if name == "punch":
+        on_base = np.abs(x[: len(values), 1]) < 1e-12
+        values[on_base, 1] = 0.0
+    values.ravel()[held[held < values.size]] = 0.0
+    direction.array[:] = values.ravel() * 1e-9
+    F = state.duplicate()
+    problem.assemble_residual(state, F)
+    if name == "punch":  # every base node slips but the held corner
+        nodes = problem.contact.friction.nodal()
+        base = (nodes["contact"] == 0) & (np.linalg.norm(nodes["x"], axis=1) > 1e-12)
+        assert np.all(nodes["status"][base] == SLIP)
+    work = F.dot(direction)
+
+    def potential(sign):
+        y = state.copy()
+        y.axpy(sign, direction)
+        problem.assemble_residual(y, F)  # y becomes u, and what follows it
+        return problem.comm.allreduce(fem.assemble_scalar(form), op=MPI.SUM)
+
+    difference = 0.5 * (potential(1) - potential(-1))
+    assert difference == pytest.approx(work, rel=1e-6)
+    solver.destroy()
+    problem.destroy()

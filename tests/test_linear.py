@@ -39,10 +39,29 @@ def _direct(A: PETSc.Mat, b: PETSc.Vec) -> PETSc.Vec:
 
 
 class _Scene:
-    """What linear.configure reads of a scene: its solver settings and materials."""
+    """What linear.configure reads of a problem: its scene's solver settings and materials,
+    and the linear solver they resolve to (one rank, no dofs: MUMPS for "auto")."""
 
     def __init__(self, solver: Solver, materials: dict | None = None):
         self.solver, self.materials = solver, materials or {}
+        self.scene = self
+        self.linear_solver = linear.solver_kind(self, 0, 1)
+
+
+def test_auto_linear_solver_takes_amg_only_where_it_was_measured_to_win():
+    """``linear_solver = "auto"``: BoomerAMG on 2 ranks or more from AMG_FROM_DOFS dofs where
+    every body is elastic (benchmarks/results/scaling_amg.md), MUMPS elsewhere; a kind the
+    scene names is kept."""
+    elastic, damaging = load_scene("hertz"), load_scene("notched_bar")
+    assert elastic.solver.linear_solver == "auto" == damaging.solver.linear_solver
+    large = linear.AMG_FROM_DOFS
+    assert linear.solver_kind(elastic, large, 2) == "amg"
+    assert linear.solver_kind(elastic, large - 1, 2) == "mumps"
+    assert linear.solver_kind(elastic, 10 * large, 1) == "mumps"
+    assert linear.solver_kind(damaging, 10 * large, 4) == "mumps"
+    for kind in ("mumps", "lu", "gamg", "amg"):
+        named = load_scene("hertz", [f'solver.linear_solver="{kind}"'])
+        assert linear.solver_kind(named, 10, 2) == kind
 
 
 def _outer(comm, refactor_iterations: int, kept_rank: int = 0):

@@ -667,6 +667,39 @@ def test_held_values_bisect_to_the_law():
         _check_settles(f, solution)
 
 
+def test_a_held_value_at_a_jump_of_its_law_is_found():
+    """A law that jumps down across v = 0.3 (the solve switched another point there), its
+    gap +2e-3 below and -2e-3 above, has no root (neither branch's root lies on its own
+    side): the search closes its bracket on the jump (at_jump), where the gap stays and the
+    open gap, what the search can still close, is zero (solver.hold_sweeps then gives up)."""
+    committed = _state([0.0])
+    guard = CyclingPoints(1, tolerance=0.5)
+    guard.held[0], guard.value[0] = True, 0.1
+    sweeps = 0
+    while sweeps < 60:
+        v = guard.value[0]
+        guard.hold(_state([0.5 * v + 0.15 + (2e-3 if v < 0.3 else -2e-3)]), committed)
+        if guard.open_gap() <= 1e-3:
+            break
+        guard.settle(committed)
+        sweeps += 1
+    assert sweeps < 40  # bisection from a bracket of 0.1 to JUMP_WIDTH: 17 halvings
+    assert guard.at_jump()[0]
+    assert guard.value[0] == pytest.approx(0.3, abs=2 * mazars.JUMP_WIDTH)
+    assert guard.gap() == pytest.approx(2e-3, rel=1e-3)
+    assert guard.open_gap() == 0.0
+    # A continuous law is never taken for a jump: it is solved (test above).
+    guard = CyclingPoints(1, tolerance=0.5)
+    guard.held[0], guard.value[0] = True, 0.1
+    for _ in range(40):
+        guard.hold(_state([max(0.0, 0.5 - 0.9 * guard.value[0])]), committed)
+        assert not guard.at_jump()[0]
+        if guard.gap() <= 1e-9:
+            break
+        guard.settle(committed)
+    assert guard.open_gap() == guard.gap() <= 1e-9
+
+
 def _check_settles(f, solution):
     committed = _state([0.0])
     guard = CyclingPoints(1, tolerance=0.5)

@@ -105,6 +105,8 @@ bench: setup
 	$(PY) benchmarks/scaling.py --solvers MUMPS BoomerAMG --name scaling_amg  # 25 minutes
 	$(PY) benchmarks/scaling.py --sizes 8e-6 --ranks 2 --solvers MUMPS BoomerAMG \
 		--name scaling_amg_large  # 2.8e6 dofs: 20 minutes, 16 GB
+	$(PY) benchmarks/scaling.py --scene frictional --sizes 0.0045 0.0017 --ranks 2 \
+		--solvers MUMPS BoomerAMG --name scaling_amg_damage  # 8e5 dofs, damaging: 8 minutes
 
 # Akantu 5.0.7 side by side on its Hertz meshes (benchmarks/results/peer_hertz.*, about
 # 8 minutes), then on the Hertz Pareto chart. The peer runs in a venv of its own

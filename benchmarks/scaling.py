@@ -1,5 +1,5 @@
 """Benchmark: time and memory of the Hertz scene from 1e4 to 1e6 dofs, direct and AMG, on 1
-and 2 ranks.
+and 2 ranks (and of a damaging scene, ``--scene frictional``).
 
 The built-in ``hertz`` scene (Nitsche, elastic cylinder on a rigid plane, 4 load steps) is
 refined at the contact (``geometry.fine_size``) and run as a user runs it a second time
@@ -21,6 +21,11 @@ is its own:
   (GAMG itself, and ML, took more time at 1.3e4 and 9e4 dofs; GAMG with the rigid-body
   near-nullspace more iterations than without: docs/solver.md.)
 
+``--scene frictional`` runs ``block_compression_friction`` instead (local Mazars under a
+frictional base, the staggered loop, 7 load steps to 0.7 mm, before its peak; the size is
+``geometry.mesh_size``): the Jacobian of a damaging, frictional (nonsymmetric) body, which
+``"auto"`` leaves to MUMPS at every size.
+
 Each row: dofs, Newton iterations, wall time, CPU seconds (all ranks, the interpreter's
 start-up included), peak resident memory (all ranks, each rank's 0.2 GB of libraries
 included) and per dof. The markdown fits ``time ~ dofs^p`` (and the time per Newton
@@ -29,7 +34,7 @@ time over MUMPS's. Writes ``benchmarks/results/<name>.{csv,md,png}`` (``--name``
 ``scaling``); not a test.
 
     python benchmarks/scaling.py [--quick] [--ranks 1 2] [--solvers MUMPS BoomerAMG]
-                                 [--sizes H ...] [--name N]
+                                 [--sizes H ...] [--name N] [--scene frictional]
 """
 
 import argparse
@@ -54,13 +59,21 @@ SOLVERS = {
     "BoomerAMG-defaults": (['solver.linear_solver="gamg"'],
                            {"cd_pc_type": "hypre", "cd_ksp_rtol": "1e-8"}),
 }
+# Each scene: (built-in scene, the size's key, further overrides, the chart's title).
+SCENES = {
+    "hertz": ("hertz", "geometry.fine_size", [], "Hertz (Nitsche, elastic)"),
+    "frictional": ("block_compression_friction", "geometry.mesh_size",
+                   ['solver.scheme="staggered"', "loading.value=-0.7e-3", "loading.steps=7",
+                    "solver.energy_tolerance=0.0"],
+                   "frictional block (local Mazars, staggered, before its peak)"),
+}
 # Open MPI refuses root and more ranks than cores unless told (harmless otherwise).
 MPI_ENV = {"OMPI_ALLOW_RUN_AS_ROOT": "1", "OMPI_ALLOW_RUN_AS_ROOT_CONFIRM": "1",
            "OMPI_MCA_rmaps_base_oversubscribe": "1",
            "PRTE_MCA_rmaps_default_mapping_policy": ":oversubscribe", "OMP_NUM_THREADS": "1"}
 
 
-def one(size: float, solver: str) -> None:
+def one(size: float, solver: str, case: str) -> None:
     """Run one case in this process (under mpirun: its ranks); rank 0 prints its row."""
     from mpi4py import MPI
 
@@ -73,8 +86,9 @@ def one(size: float, solver: str) -> None:
     overrides, options = SOLVERS[solver]
     for key, value in options.items():
         PETSc.Options()[key] = value
-    scene = load_scene("hertz", [f"geometry.fine_size={size}", *overrides,
-                                 "output.fields=false", "output.plots=false"])
+    name, key, extra, _ = SCENES[case]
+    scene = load_scene(name, [f"{key}={size}", *extra, *overrides,
+                              "output.fields=false", "output.plots=false"])
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(comm.bcast(tmp, root=0))
         comm.barrier()
@@ -93,7 +107,7 @@ def one(size: float, solver: str) -> None:
                           "converged": summary["converged"]}), flush=True)
 
 
-def mesh(size: float) -> None:
+def mesh(size: float, case: str) -> None:
     """Build the case's mesh in this process, serially, so that it is in the mesh cache for
     the timed runs; prints the seconds gmsh took and whether it was cached already."""
     from mpi4py import MPI
@@ -101,9 +115,9 @@ def mesh(size: float) -> None:
     from contactdamage.geometry import build_mesh
     from contactdamage.scene import load_scene
 
+    name, key, _, _ = SCENES[case]
     start = time.perf_counter()
-    data = build_mesh(load_scene("hertz", [f"geometry.fine_size={size}"]).geometry,
-                      MPI.COMM_SELF)
+    data = build_mesh(load_scene(name, [f"{key}={size}"]).geometry, MPI.COMM_SELF)
     print(json.dumps({"fine_size": size, "mesh_s": time.perf_counter() - start,
                       "was_cached": data.cached is not None}), flush=True)
 
@@ -125,21 +139,22 @@ def main() -> None:
     parser.add_argument("--name", default="scaling", help="the results' file stem")
     parser.add_argument("--sizes", type=float, nargs="+", help="element sizes at the contact "
                         "(m; default: the four of SIZES, or two with --quick)")
+    parser.add_argument("--scene", choices=list(SCENES), default="hertz")
     parser.add_argument("--replot", action="store_true",
                         help="the table and chart again from the CSV of an earlier run")
     parser.add_argument("--one", nargs=2, metavar=("SIZE", "SOLVER"), help=argparse.SUPPRESS)
     parser.add_argument("--mesh", type=float, metavar="SIZE", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.one:
-        one(float(args.one[0]), args.one[1])
+        one(float(args.one[0]), args.one[1], args.scene)
         return
     if args.mesh:
-        mesh(args.mesh)
+        mesh(args.mesh, args.scene)
         return
     if args.replot:
         with open(args.table / f"{args.name}.csv", newline="") as f:
             write([{k: v if k == "solver" else json.loads(v.lower()) for k, v in row.items()}
-                   for row in csv.DictReader(f)], args.table, args.name)
+                   for row in csv.DictReader(f)], args.table, args.name, args.scene)
         return
     sizes = args.sizes or (SIZES[:2] if args.quick else SIZES)
     env = {**os.environ, **MPI_ENV}
@@ -148,14 +163,16 @@ def main() -> None:
     # (gmsh meshes on one rank, however many the run has).
     meshing = {}
     for size in sizes:
-        done = subprocess.run([sys.executable, __file__, "--mesh", str(size)],
+        done = subprocess.run([sys.executable, __file__, "--mesh", str(size),
+                               "--scene", args.scene],
                               capture_output=True, text=True, env=env, check=True)
         meshing[size] = json.loads(done.stdout.strip().splitlines()[-1])
         print(meshing[size], flush=True)
     for size in sizes:
         for solver in args.solvers:
             for ranks in args.ranks:
-                command = [sys.executable, __file__, "--one", str(size), solver]
+                command = [sys.executable, __file__, "--one", str(size), solver,
+                           "--scene", args.scene]
                 if ranks > 1:
                     command = ["mpirun", "-n", str(ranks), *command]
                 done = subprocess.run(command, capture_output=True, text=True, env=env)
@@ -167,10 +184,10 @@ def main() -> None:
                 row["gmsh_s"] = meshing[size]["mesh_s"]
                 rows.append(row)
                 print(row, flush=True)
-    write(rows, args.table, args.name)
+    write(rows, args.table, args.name, args.scene)
 
 
-def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
+def write(rows: list[dict], folder: Path, name: str = "scaling", case: str = "hertz") -> None:
     """The table, the fitted exponents, the speed-ups and the chart."""
     import matplotlib
 
@@ -187,13 +204,14 @@ def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
         r["speedup"] = base["wall_s"] / r["wall_s"] if base else math.nan
         r["per_newton_s"] = r["wall_s"] / r["newton"]
     cached = "gmsh_s" in rows[0]
-    lines = ["# Hertz from 1e4 to 1e6 dofs: time and memory", "",
+    title = SCENES[case][3]
+    lines = [f"# {title}: time and memory against size", "",
              "`benchmarks/scaling.py`, one process per case (" + (
                  "the mesh read from the mesh cache, which a serial build of each mesh filled "
                  "before the timed runs; mesh: the seconds of that build, gmsh's meshing "
                  "included unless the cache held the mesh already), " if cached else
                  "meshing, ") +
-             "set-up and the 4 load steps; fields and plots off). CPU: user + system seconds "
+             "set-up and the load steps; fields and plots off). CPU: user + system seconds "
              "summed over the ranks; memory: peak resident set summed over the ranks. "
              "Speed-up: the serial wall time of the same case over this one's.", ""]
     lines += markdown(rows, {
@@ -226,7 +244,7 @@ def write(rows: list[dict], folder: Path, name: str = "scaling") -> None:
         ax.loglog([r["dofs"] for r in mine], [r["wall_s"] for r in mine], marker="o",
                   ls="-" if key[1] == 1 else "--", label=f"{key[0]}, {key[1]} rank(s)")
     ax.set(xlabel="dofs", ylabel="wall time of the whole run (s)",
-           title="Hertz (Nitsche, elastic): time against size")
+           title=f"{title}: time against size")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.savefig(folder / f"{name}.png", dpi=110)

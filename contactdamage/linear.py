@@ -91,8 +91,10 @@ ITERATIVE = ("gamg", "amg")
 # ranks, is 1.19 at 3.6e5 dofs, 0.86 at 1.25e6 and 0.76 at 2.8e6, with half the memory
 # (benchmarks/results/scaling_amg.md, scaling_amg_large.md; 0.89 and 0.76 again in
 # scaling_amg_auto.md): the log-linear crossing of the first two is near 7e5. Serially MUMPS
-# is ahead at every size measured (1.23 at 1.25e6 dofs); a damaging body's Jacobian was not
-# measured under AMG.
+# is ahead at every size measured (1.23 at 1.25e6 dofs). On a damaging frictional block before
+# its peak AMG took 0.83 and 1.02 of MUMPS's time at 8.0e5 dofs on 2 ranks in two rounds
+# (scaling_amg_damage.md), a gain within the noise, and past a peak it fails where MUMPS
+# passes (docs/solver.md): damaging bodies stay on MUMPS.
 AMG_FROM_DOFS = 700_000
 
 

@@ -63,7 +63,11 @@ ARC_FRACTION = 0.02
 
 # A run creeps, and stops, when its last CREEP_WINDOW converged steps together made less
 # than CREEP_FRACTION of one nominal step (Progress): 429 steps at 4e-6 of the load had
-# taken 6.5 minutes to go nowhere (docs/stability.md).
+# taken 6.5 minutes to go nowhere (docs/stability.md). It stops too when each of them stayed
+# at the size that solver.max_step_cuts halvings leave one step, below which that step would
+# have given up: cuts that failures spread over many steps (the gradient punch on a base of
+# friction 0.1 took 180 steps at 1/512 of its nominal dissipation, one failed try between
+# every two, and 120 s, to move 0.17 of a load step, docs/stability.md, 17).
 CREEP_WINDOW = 50
 CREEP_FRACTION = 0.05
 
@@ -231,20 +235,32 @@ class Progress:
     dissipation control began; a control step's, its control increment over the nominal one.
     """
 
-    def __init__(self, window: int = CREEP_WINDOW):
+    def __init__(self, window: int = CREEP_WINDOW, max_cuts: int | None = 6):
         self.sizes: collections.deque[float] = collections.deque(maxlen=window)
+        self.max_cuts = max_cuts
 
     def add(self, size: float) -> None:
         self.sizes.append(abs(size))
 
     def creeping(self) -> str:
         """Why the run must stop ("" to go on): its last steps together made less than
-        :data:`CREEP_FRACTION` of one nominal step."""
+        :data:`CREEP_FRACTION` of one nominal step, or each of them stayed at or below the
+        size ``max_cuts`` halvings leave one step (``solver.max_step_cuts``; None: steps
+        sized by something else than cuts, IMPL-EX's lag, are not judged so)."""
         window = self.sizes.maxlen
-        if len(self.sizes) < window or sum(self.sizes) >= CREEP_FRACTION:
+        if len(self.sizes) < window:
             return ""
-        return (f"no progress: the last {window} steps together made {sum(self.sizes):.2g} of "
-                f"one nominal step (each cut to {max(self.sizes):.1e} of it or less)")
+        total, largest = sum(self.sizes), max(self.sizes)
+        if total < CREEP_FRACTION:
+            return (f"no progress: the last {window} steps together made {total:.2g} of one "
+                    f"nominal step (each cut to {largest:.1e} of it or less)")
+        # 1 % over the floor: a dissipation-controlled step meets its share to 1 %.
+        if self.max_cuts is not None and largest <= 1.01 * 0.5 ** self.max_cuts:
+            return (f"no progress: each of the last {window} steps stayed cut to {largest:.1e} "
+                    f"of a nominal step or less, where {self.max_cuts} cuts "
+                    f"(solver.max_step_cuts) would have stopped a single step; together they "
+                    f"made {total:.2g} of one")
+        return ""
 
 
 # --- the paths ----------------------------------------------------------------------------
@@ -305,7 +321,9 @@ class LoadPath:
             reason += ("; IMPL-EX's steps stayed short to keep the lag of the extrapolated "
                        "damage within solver.implex_tolerance (a larger one takes longer "
                        "steps, less accurately; docs/solver.md)")
-        elif creeping:
+        elif creeping and not self.controlled:
+            # Not under dissipation control, which follows a snap-back already: there the
+            # failure of the last cut try, which Stepper.run adds, says more.
             reason += (_snap_back_hint(history) if self.problem.newton else
                        "; the staggered loop cannot settle this stretch of the path "
                        "(solver.scheme = \"newton\" solves u and damage together; a "
@@ -649,7 +667,11 @@ class Stepper:
         self.u_prev = self.u.copy()        # converged displacement of the last step
         self.increment = self.u.copy()     # its increment, the predictor of the next step
         self.increment.zeroEntries()
-        self.progress = Progress()
+        # IMPL-EX sizes its steps by the lag of its extrapolation, not by cuts after
+        # failures: 50 steps below 1/64 are its way along a peak (the local punch).
+        lag_sized = problem.implex and not problem.elastic
+        self.progress = Progress(max_cuts=None if lag_sized else
+                                 problem.scene.solver.max_step_cuts)
         self.history: list[StepRecord] = []
         self.elapsed = 0.0  # wall time of the run before this process took it up
         self.lag = 0.0  # IMPL-EX: the lag energy of the steps taken above the tolerance
@@ -673,6 +695,7 @@ class Stepper:
         p, path = self.problem, self.path
         s = p.scene.solver
         result = RunResult(converged=True, reason=path.end_reason, history=self.history)
+        last_cut = ""  # the failure of the last try that was cut, for a creeping run's stop
         began = time.perf_counter()  # the wall-time limit is this process's
         start = self._start = began - self.elapsed  # the history's clock: the whole run's
         try:
@@ -684,6 +707,8 @@ class Stepper:
                 if spent:
                     result.converged = False
                     result.reason = path.stop_reason(spent, bool(creeping), self.history)
+                    if creeping and last_cut:
+                        result.reason += f"; the last try cut: {last_cut}"
                     break
                 self.u_prev.copy(self.u)
                 ratio = path.begin()
@@ -698,6 +723,7 @@ class Stepper:
                 except StepFailure as failure:
                     self._restore()
                     stop = path.failed(failure, self.history)
+                    last_cut = str(failure)
                     if stop:
                         result.converged = False
                         result.reason = stop

@@ -404,6 +404,21 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
     _punch_path(folder, variant, end_share=0.1)
 
 
+@pytest.mark.slow
+def test_the_gradient_punch_on_a_low_friction_base_gives_up_in_words(shared_tmp):
+    """At base friction 0.1 the gradient punch cannot pass the points held at a jump of
+    their law (docs/stability.md, 17). It stops, and says so, before its steps crawl on:
+    measured on session 25's machine, 128 steps and 48 s, each of the last 50 steps at 1/64
+    of its nominal dissipation or less (261 steps and 148 s to the same stop before the
+    cut-floor rule); on session 24's, 94 steps, by 6 cuts of one step."""
+    scene = load_scene("punch", ["output.fields=false", "output.plots=false",
+                                 "contact.0.friction=0.1"])
+    summary = run_scene(scene, shared_tmp / "punch_mu01", quiet=True)
+    assert not summary["converged"]
+    assert summary["steps"] <= 200
+    assert "held at a kink of the damage law" in summary["reason"]
+
+
 LOCAL = ['model.regularisation="local"']
 
 
@@ -602,6 +617,32 @@ def test_creeping_is_told_from_progress():
         in progress.creeping()
     progress.add(0.5)  # one good step among them is progress
     assert not progress.creeping()
+
+
+def test_steps_held_at_the_cut_floor_are_creeping():
+    # Each step at 1/64 of its nominal size, where 6 cuts would stop a single step: 50 of
+    # them make 0.78 of a nominal step, above CREEP_FRACTION, and still the run is stuck.
+    w = stepping.CREEP_WINDOW
+    progress = stepping.Progress(max_cuts=6)
+    for _ in range(w):
+        progress.add(0.5 ** 6)
+    assert "each of the last 50 steps stayed cut to 1.6e-02 of a nominal step or less" \
+        in progress.creeping()
+    progress.add(0.5 ** 5)  # one step above the floor: it may yet recover
+    assert not progress.creeping()
+    assert not stepping.Progress(max_cuts=7).creeping()  # no steps yet
+    loose = stepping.Progress(max_cuts=5)
+    for _ in range(w):
+        loose.add(0.5 ** 6)
+    assert loose.creeping()
+    looser = stepping.Progress(max_cuts=7)
+    for _ in range(w):
+        looser.add(0.5 ** 6)
+    assert not looser.creeping()  # 1/64 is above the floor of 7 cuts
+    lag_sized = stepping.Progress(max_cuts=None)  # IMPL-EX: steps sized by the lag
+    for _ in range(w):
+        lag_sized.add(0.5 ** 6)
+    assert not lag_sized.creeping()
 
 
 def _records(lam, u):

@@ -25,11 +25,17 @@ dissipation. Tangentially, by the trapezoidal rule,
 
     W_o += 1/2 (F_n + F_{n+1}) . (m_{n+1} - m_n),      F = int t_T t ds,
     W_c += 1/2 (c_n + c_{n+1}) . (u_{n+1} - u_n),      c = the friction forces on the dofs,
-    Phi_f += int t_T . (x - t_T) / k t ds,
+    Phi_f += int 1/2 (t_T,n + t_T) . (x - t_T) / k t ds,
 
-with ``m`` the obstacle's motion, ``x`` the trial tangential traction of the step and
-``(x - t_T) / k = -`` the slip of the step beyond the spring's stretch (the return mapping's
-plastic slip, which ``t_T`` opposes: ``Phi_f >= 0``). A normal spring is elastic, and its
+with ``m`` the obstacle's motion, ``x = t_T,n - k du_T`` the trial tangential traction of the
+step and ``(x - t_T) / k = -`` the slip of the step beyond the spring's stretch (the return
+mapping's plastic slip, which ``t_T`` opposes). The trapezoidal rules then leave no
+remainder at the spring: its work along the step, ``1/2 (t_T,n + t_T) . du_T``, is the change
+of its energy ``|t_T|^2 / (2 k)``, ``1/2 (t_T,n + t_T) . (t_T - t_T,n) / k``, plus ``Phi_f``
+of the step, exactly; an elastic body that slips on a plane balances to rounding
+(the end traction alone, ``t_T . (x - t_T) / k``, would count the first slipping step's
+dissipation twice). With Nitsche's method, which has no spring and no traction at the step's
+start in its forms, ``Phi_f`` takes the end traction alone. A normal spring is elastic, and its
 force ``k <-g>_+`` is piecewise linear along the step (a node that closes its gap within the
 step starts pushing only then), so its work along the step is exactly the change of its
 energy ``1/2 k <-g>_+^2``: the trapezoidal rule would count the whole closing of the gap at
@@ -112,9 +118,14 @@ def _interface_forms(contact, thickness):
             other_energy += spring
         if pair.spec.friction > 0:
             t_T, x = pair.tangential_traction, pair.friction_trial
+            slip = (x - t_T) / k  # the step's slip beyond the spring's stretch
             if penalty:
                 other_energy += ufl.dot(t_T, t_T) / (2 * k) * thickness * ds
-            dissipation += ufl.dot(t_T, x - t_T) / k * thickness * ds
+                # The spring's traction at the step's start: the trial less the slip's.
+                t_start = x + k * pair.slip
+                dissipation += 0.5 * ufl.dot(t_start + t_T, slip) * thickness * ds
+            else:
+                dissipation += ufl.dot(t_T, slip) * thickness * ds
             traction = traction + t_T
         obstacle = getattr(pair, "obstacle", None)  # None: a two-body pair
         if obstacle is not None and np.any(obstacle.motion) and not isinstance(traction, int):

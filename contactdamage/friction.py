@@ -90,8 +90,12 @@ class Friction:
         self.u_committed = None
         self.load_committed = fem.Constant(self.mesh, PETSc.ScalarType(0.0))
         self.S = None
-        self.stretch: list[fem.Function] = []
-        self._stretch_terms = []  # UFL -t_T / k of the penalty pairs, per component
+        # Per penalty pair: its committed spring stretch (one nodal field per component) and
+        # the UFL -t_T / k that commit() projects onto it. Each pair holds its own: two
+        # obstacles on one facet group (a beam on two rollers), or two groups sharing a
+        # corner node, would otherwise share one spring there.
+        self.stretches: list[list[fem.Function]] = []
+        self._stretch_terms = []
         self.pairs = []  # the pairs with friction
         # Two bodies: (committed copy, live field) of the counterpart's displacement at the
         # slave points, committed with u_n (see contactdamage.pairing).
@@ -104,15 +108,13 @@ class Friction:
         return bool(self.pairs)
 
     def _allocate(self) -> None:
-        """The committed displacement u_n and, for penalty, the committed elastic stretch of
-        the tangential spring: one nodal field per component on the slave nodes (Lagrange of
-        the displacement's degree)."""
+        """The committed displacement u_n and the space of the penalty pairs' committed
+        elastic stretch of the tangential spring (Lagrange of the displacement's degree)."""
         if self.u_committed is not None:
             return
         p = self.problem
         self.u_committed = fem.Function(p.V, name="u_committed")
         self.S = compat.scalar_space(self.mesh, "CG", p.scene.model.degree)
-        self.stretch = [fem.Function(self.S, name=f"stretch_{i}") for i in range(self.gdim)]
 
     def obstacle_step(self, obstacle):
         """The rigid obstacle's displacement since the last converged step (UFL vector)."""
@@ -157,12 +159,15 @@ class Friction:
         eps = NORM_GUARD * self.contact.E
         radius = mu * pressure
         if theta is None:
-            stretch = ufl.dot(T, ufl.as_vector(self.stretch))
+            fields = [fem.Function(self.S, name=f"stretch{len(self.stretches)}_{i}")
+                      for i in range(self.gdim)]
+            self.stretches.append(fields)
+            stretch = ufl.dot(T, ufl.as_vector(fields))
             trial = -gamma_h * (stretch + slip)
             traction = project_disc(trial, radius, eps)
             term = -ufl.dot(traction, v) * t * pair.ds
             own = 0
-            self._stretch_terms.append((pair, -traction / gamma_h))
+            self._stretch_terms.append((pair, fields, -traction / gamma_h))
         else:
             def sigma_T(w):
                 return ufl.dot(T, ufl.dot(self.contact.stress(w), n))
@@ -188,23 +193,24 @@ class Friction:
         t = self.problem.thickness
         self._force_forms = [[fem.form(pair.tangential_traction[i] * t * pair.ds)
                               for i in range(self.gdim)] for pair in self.pairs]
-        self._stretch_forms = None
+        # Per penalty pair: its fields, slave nodes, lumped mass and projection forms.
+        self._springs = []
         if self._stretch_terms:
             w = ufl.TestFunction(self.S)
             ds = ufl.Measure("ds", domain=self.mesh,
                              subdomain_data=self.problem.mesh_data.facet_tags,
                              metadata=self.contact.metadata)
-            self._stretch_mass = _assemble(fem.form(sum(w * ds(q.tag)
-                                                        for q, _ in self._stretch_terms)))
-            self._stretch_nodes = np.flatnonzero(self._stretch_mass > 0)
-            self._stretch_forms = [fem.form(sum(e[i] * w * ds(q.tag)
-                                                for q, e in self._stretch_terms))
-                                   for i in range(self.gdim)]
+            for q, fields, e in self._stretch_terms:
+                mass = _assemble(fem.form(w * ds(q.tag)))
+                nodes = np.flatnonzero(mass > 0)
+                forms = [fem.form(e[i] * w * ds(q.tag)) for i in range(self.gdim)]
+                self._springs.append((fields, nodes, mass[nodes], forms))
 
     def _history_fields(self) -> list[fem.Function]:
         if not self.active:
             return []
-        return [self.u_committed, *self.stretch, *(c for c, _ in self.references)]
+        return [self.u_committed, *(f for fields in self.stretches for f in fields),
+                *(c for c, _ in self.references)]
 
     def _state(self):
         return (float(self.load_committed.value),
@@ -278,20 +284,20 @@ class Friction:
         if not self.active:
             return
         self._step_start = self._state()
-        if self._stretch_forms is not None:
-            # The spring's stretch -t_T / k at the converged state, a lumped nodal
-            # projection: it is the same on both facets of a node (stick: the previous stretch
-            # plus the slip increment; slip: mu g along the slip, whatever k), so the
-            # projection loses nothing. Computed before u_n moves (t_T depends on it).
-            nodes = self._stretch_nodes
-            new = []
-            for form in self._stretch_forms:
-                values = np.zeros_like(self.stretch[0].x.array)
-                values[nodes] = _assemble(form)[nodes] / self._stretch_mass[nodes]
+        # The spring's stretch -t_T / k at the converged state, a lumped nodal projection:
+        # it is the same on both facets of a node (stick: the previous stretch plus the slip
+        # increment; slip: mu g along the slip, whatever k), so the projection loses nothing.
+        # All are computed before any stretch or u_n moves (t_T depends on them).
+        new = []
+        for fields, nodes, mass, forms in self._springs:
+            for form in forms:
+                values = np.zeros_like(fields[0].x.array)
+                values[nodes] = _assemble(form)[nodes] / mass
                 new.append(values)
-            for f, values in zip(self.stretch, new, strict=True):
-                f.x.array[:] = values
-                compat.scatter_forward(f)
+        for f, values in zip((f for fields, *_ in self._springs for f in fields), new,
+                             strict=True):
+            f.x.array[:] = values
+            compat.scatter_forward(f)
         self.u_committed.x.array[:] = self.problem.u.x.array
         for committed, live in self.references:
             committed.x.array[:] = live.x.array

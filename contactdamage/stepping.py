@@ -321,9 +321,10 @@ class LoadPath:
             reason += ("; IMPL-EX's steps stayed short to keep the lag of the extrapolated "
                        "damage within solver.implex_tolerance (a larger one takes longer "
                        "steps, less accurately; docs/solver.md)")
-        elif creeping and not self.controlled:
-            # Not under dissipation control, which follows a snap-back already: there the
-            # failure of the last cut try, which Stepper.run adds, says more.
+        elif creeping and not (self.controlled or self.dtau > 0):
+            # Not under dissipation control (dtau: also where a restart stops at once),
+            # which follows a snap-back already: there the failure of the last cut try,
+            # which Stepper.run adds, says more.
             reason += (_snap_back_hint(history) if self.problem.newton else
                        "; the staggered loop cannot settle this stretch of the path "
                        "(solver.scheme = \"newton\" solves u and damage together; a "

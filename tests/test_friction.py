@@ -128,6 +128,89 @@ def test_sliding_block(method, mu, d, expected):
         assert tangential == pytest.approx(mu * normal, rel=1e-8)
 
 
+def test_each_obstacle_on_a_group_holds_its_own_spring():
+    """A second frictional obstacle on the same facet group, which never touches it (a plane
+    1 m below the base), changes nothing: the sticking block's tangential force over the two
+    pulling steps is that of the block on its base alone. Each penalty pair keeps its own
+    spring stretch; when the pairs shared one, its lumped projection counted the group's
+    nodes once per pair and halved the stretch at every commit, so the sticking traction
+    relaxed from step to step."""
+    base = [f"contact.0.friction={0.5}", "contact.0.motion=[5e-6, 0.0]", "loading.steps=4",
+            "loading.ramp_to=0.5", "contact.0.motion_from=0.5",
+            "solver.residual_tolerance=1e-9"]
+    far = ["contact.1.slave=bottom", "contact.1.obstacle=plane", "contact.1.point=[0.0, -1.0]",
+           "contact.1.normal=[0.0, 1.0]", "contact.1.friction=0.5"]
+    forces = []
+    for overrides in (base, base + far):
+        problem = solved(_with(SLIDING, overrides))
+        forces.append(problem.contact.friction.pair_forces()[0])
+        problem.destroy()
+    assert forces[0] > 0.01 * 0.5 * 1.0e6  # the base carries a shear (test_sliding_block)
+    assert forces[1] == pytest.approx(forces[0], rel=1e-9)
+
+
+@pytest.mark.parametrize("scene, overrides", [
+    # A block on a plane, slipping outwards under its Poisson expansion (mu = 0.05).
+    ("block_compression_friction", ["materials.block.elastic=true", "contact.0.friction=0.05",
+                                    "loading.steps=4"]),
+    # A beam on two frictional rollers (both on the group "bottom"), bent by a third.
+    ("", []),
+])
+def test_an_elastic_body_slipping_keeps_the_energy_balance(shared_tmp, scene, overrides):
+    """With elastic bodies and penalty friction the trapezoidal energy balance has no
+    remainder (contactdamage.energy): W = Psi + Psi_c + Phi_f holds to the equilibrium
+    tolerance at every step, while the friction dissipates 0.1 % (plane) and 5 % (rollers)
+    of the work. Measured: 5e-16 on the plane and 3e-9 on the rollers (whose tangent turns
+    with the contact point). Charging a step's slip at its end traction alone, as before,
+    put the first slipping step off by its whole dissipation (1.0e-3 on the plane, 5.4e-2
+    on the rollers); the two rollers' shared spring (test above), by 1.0e-2."""
+    quiet = ["output.fields=false", "output.plots=false", *overrides]
+    folder = shared_tmp / f"slipping_{scene or 'rollers'}"
+    summary = run_scene(load_scene(scene, quiet) if scene else _with(BEAM_ON_ROLLERS, quiet),
+                        folder, quiet=True)
+    assert summary["converged"], summary["reason"]
+    rows = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)
+    assert rows["damage_dissipation"].max() == 0.0
+    assert rows["friction_dissipation"][-1] > 1e-3 * rows["external_work"][-1]
+    assert rows["energy_error"].max() < 1e-6
+
+
+BEAM_ON_ROLLERS = """
+name = "beam_on_rollers"
+[geometry]
+generator = "block"
+width = 0.4
+height = 0.1
+mesh_size = 0.01
+[model]
+hypothesis = "plane_stress"
+thickness = 0.1
+[materials.block]
+elastic = true
+E = 31.0e9
+nu = 0.2
+[[supports]]
+point = [0.2, 0.0]
+fix = ["x"]
+[loading]
+kind = "none"
+steps = 4
+""" + "".join(f"""
+[[contact]]
+slave = "bottom"
+obstacle = "circle"
+centre = [{x}, -0.02]
+radius = 0.02
+friction = 0.2""" for x in (0.03, 0.37)) + """
+[[contact]]
+slave = "top"
+obstacle = "circle"
+centre = [0.2, 0.12]
+radius = 0.02
+motion = [0.0, -3.0e-5]
+"""
+
+
 # --- built-in scene ---------------------------------------------------------------------------
 
 

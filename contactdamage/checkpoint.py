@@ -150,6 +150,8 @@ class StateReader:
         self._file = np.load(path)
 
     def _rows(self, name: str) -> np.ndarray:
+        if name not in self._file.files:
+            raise KeyError(name)  # a checkpoint of another version (see run.run_scene)
         return self._file[name][self.cells]
 
     def points(self, name: str, out: np.ndarray) -> None:

@@ -209,14 +209,27 @@ def _run_scene(scene: Scene, out_dir: Path, comm: MPI.Comm, quiet: bool,
             if restart:
                 saved = checkpoint.read(out_dir, problem.mesh, problem.nq,
                                         history_columns(problem))
-            folder.prepare(clear=not restart)  # the scene fits its mesh: now clear the folder
         except SceneError:
             problem.destroy()
             raise
         stepper = Stepper(problem, log)
-        if saved is not None:
-            stepper.exchange_state(saved.state, saved.history)
-            saved.state.close()
+        try:
+            if saved is not None:
+                try:
+                    stepper.exchange_state(saved.state, saved.history)
+                except KeyError as err:
+                    raise SceneError("--restart", f"the checkpoint in {out_dir} holds no "
+                                     f"'{err.args[0]}': it was written by another version of "
+                                     "contactdamage; run the scene again without --restart") \
+                        from None
+                finally:
+                    saved.state.close()
+            # The scene fits its mesh (and its checkpoint): now clear the folder.
+            folder.prepare(clear=not restart)
+        except SceneError:
+            stepper.destroy()
+            problem.destroy()
+            raise
         log(f"{scene.name}: {problem.num_dofs()} dofs, {comm.size} rank(s), "
             f"results in {out_dir}" + (f", continued from step {saved.step}" if saved else ""))
         if scene.solver.linear_solver == "auto" and problem.linear_solver != "mumps":

@@ -190,6 +190,30 @@ def test_a_checkpoint_of_another_mesh_is_refused(shared_tmp, capsys):
     assert "--restart: the checkpoint in" in stderr_once(capsys)
 
 
+def test_a_checkpoint_of_another_version_is_refused(shared_tmp, capsys):
+    """A checkpoint that lacks a field this version keeps (one written before the field
+    existed: session 26 gave each frictional pair its own spring) is a one-line error,
+    and the ended run's summary and history stay as they were."""
+    out = shared_tmp / "v"
+    run_scene(load_scene("block_tension", ["geometry.mesh_size=0.25", "loading.steps=2",
+                                           "output.plots=false"]), out, quiet=True)
+    comm = MPI.COMM_WORLD
+    before = {name: (out / name).read_bytes() for name in ("summary.json", "history.csv")}
+    if comm.rank == 0:  # drop the displacement, as an older version would lack a field
+        npz = out / "checkpoint" / "step_000002" / "state.npz"
+        with np.load(npz) as f:
+            arrays = {k: f[k] for k in f.files}
+        dropped = sorted(arrays)[0]
+        del arrays[dropped]
+        np.savez(npz, **arrays)
+    comm.barrier()
+    assert cli.main(["run", "--restart", str(out)]) == cli.EXIT_BAD_INPUT
+    text = stderr_once(capsys)
+    assert text.startswith("error: --restart: the checkpoint in") and "holds no" in text, text
+    assert len(text.strip().splitlines()) == 1
+    assert {name: (out / name).read_bytes() for name in before} == before
+
+
 @pytest.mark.serial
 def test_a_serial_checkpoint_continues_on_two_ranks(tmp_path):
     """The checkpoint is stored by input cell: a serial run continues under mpirun -n 2

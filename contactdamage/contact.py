@@ -269,10 +269,11 @@ class FacetTerms:
 
         Returns:
             ``x`` (N, gdim) node coordinates, ``contact`` (the ``[[contact]]`` index),
-            ``pressure``, ``trial_pressure`` and ``gap`` (N,), for the N owned slave
-            nodes. ``trial_pressure`` is ``-P`` (Nitsche) or ``-k g`` (penalty) before the
-            positive part is taken: positive in contact, negative outside it, so its zero
-            crossing is the edge of the contact zone.
+            ``pressure``, ``trial_pressure`` and ``gap`` (N,): N rows, one per pair and
+            owned slave node of it (a node two pairs share has a row in each). ``trial_pressure``
+            is ``-P`` (Nitsche) or ``-k g`` (penalty) before the positive part is taken:
+            positive in contact, negative outside it, so its zero crossing is the edge of
+            the contact zone.
         """
         if self._nodal is None:
             self._nodal = _SlaveNodes(self)
@@ -287,7 +288,7 @@ class FacetTerms:
         """
         self.nodal()
         nodes = self._nodal
-        return positive_length(nodes.trial_pressure.x.array, nodes, self.comm)
+        return nodes.positive_length(nodes.per_pair["trial_pressure"], self.comm)
 
     def output_fields(self) -> list[fem.Function]:
         """CG1 fields ``<prefix>_pressure`` and ``<prefix>_gap`` (0 off the slave nodes)."""
@@ -411,12 +412,19 @@ class RigidContact(FacetTerms):
 
 
 class _SlaveNodes:
-    """Lumped projection of facet quantities onto the slave nodes of the displacement space.
+    """Lumped projection of facet quantities onto the slave nodes of the displacement space,
+    pair by pair.
 
     The space is scalar Lagrange of the displacement's degree and the mass is lumped with
-    the contact quadrature (GLL), whose points are those nodes: a nodal value is the
-    (length-weighted) mean of the values the adjacent facets' quadrature sees there.
+    the contact quadrature (GLL), whose points are those nodes: a pair's nodal value is the
+    (length-weighted) mean of the values its adjacent facets' quadrature sees there. Each
+    pair has its own rows: two obstacles that touch one facet group (a beam on two rollers),
+    or two groups that share a corner node, report each its own pressure and gap there.
+    The output fields combine the pairs at a node: the pressures add up, the trial pressure
+    is the largest and the gap the smallest (the nearest obstacle's).
     """
+
+    NAMES = ("pressure", "trial_pressure", "gap")
 
     def __init__(self, contact: FacetTerms):
         import dolfinx.fem.petsc as fem_petsc
@@ -434,23 +442,13 @@ class _SlaveNodes:
         self.pressure = fem.Function(S, name=f"{prefix}_pressure")
         self.trial_pressure = fem.Function(S, name=f"{prefix}_trial_pressure")
         self.gap = fem.Function(S, name=f"{prefix}_gap")
+        self._scratch = fem.Function(S)
         self._out = None
         if degree > 1:  # XDMF stores fields of the mesh's own degree
             S1 = compat.scalar_space(msh, "CG", 1)
             self._out = [fem.Function(S1, name=f"{prefix}_{n}") for n in ("pressure", "gap")]
-        pairs = contact.pairs
-        self.mass = self._assemble(fem.form(sum(w * ds(p.tag) for p in pairs)))
-        self.forms = {name: fem.form(sum(getattr(p, name) * w * ds(p.tag) for p in pairs))
-                      for name in ("pressure", "trial_pressure", "gap")}
-        self.slave = np.flatnonzero(self.mass > 0)
         coords = S.tabulate_dof_coordinates()[:, : self.gdim]
-        self.x = coords[self.slave]
-        # The [[contact]] index of each slave node (the mean of the entries meeting at a
-        # node two slave groups share, rounded); index + 1, so that no form is zero.
-        numbered = self._assemble(fem.form(sum((p.index + 1.0) * w * ds(p.tag) for p in pairs)))
-        self.pair_index = np.rint(numbered[self.slave] / self.mass[self.slave]) - 1.0
-
-        # The dofs along each owned slave facet (end, [midpoint,] end), for the width.
+        # The dofs along each owned slave facet (end, [midpoint,] end), for the widths.
         cell_type = compat.basix_cell(msh)
         ref_facets = basix.topology(cell_type)[tdim - 1]
         num_vertices = len(basix.topology(cell_type)[0])
@@ -459,17 +457,29 @@ class _SlaveNodes:
         f2c = msh.topology.connectivity(tdim - 1, tdim)
         c2f = msh.topology.connectivity(tdim, tdim - 1)
         num_owned = msh.topology.index_map(tdim - 1).size_local
-        dofs = []
-        for pair in pairs:
+        self.parts = []
+        for pair in contact.pairs:
+            mass = self._assemble(fem.form(w * ds(pair.tag)))
+            slave = np.flatnonzero(mass > 0)
+            dofs = []
             for facet in pair.facets[pair.facets < num_owned]:
                 cell = f2c.links(facet)[0]
                 local = int(np.flatnonzero(c2f.links(cell) == facet)[0])
                 ends = ref_facets[local]
                 along = [ends[0], num_vertices + local, ends[-1]] if degree == 2 else ends
                 dofs.append(S.dofmap.cell_dofs(cell)[along])
-        self.facet_dofs = np.array(dofs, dtype=np.int32).reshape(-1, degree + 1)
-        self.facet_lengths = np.linalg.norm(coords[self.facet_dofs[:, -1]]
-                                            - coords[self.facet_dofs[:, 0]], axis=1)
+            facet_dofs = np.array(dofs, dtype=np.int32).reshape(-1, degree + 1)
+            self.parts.append(types.SimpleNamespace(
+                pair=pair, slave=slave, mass=mass[slave],
+                forms={name: fem.form(getattr(pair, name) * w * ds(pair.tag))
+                       for name in self.NAMES},
+                facet_dofs=facet_dofs,
+                facet_lengths=np.linalg.norm(coords[facet_dofs[:, -1]]
+                                             - coords[facet_dofs[:, 0]], axis=1)))
+        self.x = np.concatenate([coords[q.slave] for q in self.parts])
+        self.pair_index = np.concatenate([np.full(len(q.slave), float(q.pair.index))
+                                          for q in self.parts])
+        self.per_pair: dict[str, list[np.ndarray]] = {}  # values() of the last call, by part
 
     def _assemble(self, form) -> np.ndarray:
         b = self._fem_petsc.assemble_vector(form)
@@ -478,15 +488,44 @@ class _SlaveNodes:
         b.destroy()
         return values
 
+    def project(self, part, form) -> np.ndarray:
+        """A facet form's lumped nodal values at one pair's owned slave nodes."""
+        return self._assemble(form)[part.slave] / part.mass
+
+    def rows(self, values: list[np.ndarray], field: fem.Function, how: str) -> np.ndarray:
+        """The pairs' nodal ``values`` (one array per part) as rows, and in ``field`` (ghosts
+        too; 0 off the slave nodes) combined at a node by ``how``: "sum", "max" or "min"."""
+        start = {"sum": 0.0, "max": -np.inf, "min": np.inf}[how]
+        combined = np.full(field.x.array.shape, start)
+        for q, v in zip(self.parts, values, strict=True):
+            if how == "sum":
+                combined[q.slave] += v
+            else:
+                op = np.maximum if how == "max" else np.minimum
+                combined[q.slave] = op(combined[q.slave], v)
+        field.x.array[:] = np.where(np.isfinite(combined), combined, 0.0)
+        compat.scatter_forward(field)
+        return np.concatenate(values) if values else np.zeros(0)
+
+    def positive_length(self, values: list[np.ndarray], comm) -> float:
+        """Length of slave boundary where the pairs' nodal ``values`` (one array per part)
+        are positive, summed over the pairs (all ranks)."""
+        total = 0.0
+        for q, v in zip(self.parts, values, strict=True):
+            f = self._scratch
+            f.x.array[:] = 0.0
+            f.x.array[q.slave] = v
+            compat.scatter_forward(f)
+            total += positive_length(f.x.array, q, comm)
+        return total
+
     def values(self) -> dict[str, np.ndarray]:
-        out = {"x": self.x, "contact": self.pair_index}
-        for name, form in self.forms.items():
-            target = getattr(self, name)
-            target.x.array[:] = 0.0
-            target.x.array[self.slave] = self._assemble(form)[self.slave] / self.mass[self.slave]
-            compat.scatter_forward(target)
-            out[name] = target.x.array[self.slave].copy()
-        return out
+        per = {name: [self.project(q, q.forms[name]) for q in self.parts] for name in self.NAMES}
+        self.per_pair = per
+        return {"x": self.x, "contact": self.pair_index,
+                "pressure": self.rows(per["pressure"], self.pressure, "sum"),
+                "trial_pressure": self.rows(per["trial_pressure"], self.trial_pressure, "max"),
+                "gap": self.rows(per["gap"], self.gap, "min")}
 
     def output_fields(self) -> list[fem.Function]:
         fields = [self.pressure, self.gap]

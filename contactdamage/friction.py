@@ -49,7 +49,6 @@ import ufl
 from dolfinx import fem
 
 from contactdamage import compat
-from contactdamage.sensors import positive_length
 
 # eps of the guarded norm, relative to Young's modulus (see the module notes).
 NORM_GUARD = 1e-20
@@ -338,7 +337,8 @@ class Friction:
         return sum(self.pair_forces().values())
 
     def _nodes(self):
-        """Lumped nodal projections (same space, mass and facets as the contact sensors)."""
+        """Lumped nodal projections, pair by pair (same space, masses and facets as the
+        contact sensors, whose values it refreshes)."""
         self.contact.nodal()
         nodes = self.contact._nodal
         if self._nodal_forms is None:
@@ -352,9 +352,13 @@ class Friction:
                 "trial_excess": lambda q: q.trial_excess,
                 "mu_p": lambda q: q.mu_p,
             }
-            # Pairs without friction contribute zeros (their nodes are open or frictionless).
-            self._nodal_forms = {name: fem.form(sum(f(q) * w * ds(q.tag) for q in self.pairs))
-                                 for name, f in quantities.items()}
+            # Per part of the contact sensors; None for a frictionless pair (its nodes read
+            # zeros).
+            frictional = {id(q) for q in self.pairs}
+            self._nodal_forms = [
+                {name: fem.form(f(part.pair) * w * ds(part.pair.tag))
+                 for name, f in quantities.items()} if id(part.pair) in frictional else None
+                for part in nodes.parts]
             prefix = self.contact.field_prefix
             self._fields = {name: fem.Function(nodes.S, name=f"{prefix}_{name}")
                             for name in ("tangential_traction", "slip", "trial_excess",
@@ -368,30 +372,51 @@ class Friction:
 
     def nodal(self) -> dict[str, np.ndarray]:
         """Tangential traction ``t_T . tau``, slip increment ``du_T . tau``, trial excess
-        ``|trial| - mu p`` and status (0 open, 1 stick, 2 slip) at the owned slave nodes.
+        ``|trial| - mu p`` and status (0 open, 1 stick, 2 slip), with the contact sensors'
+        ``x``, ``contact`` and ``pressure``: one row per pair and owned slave node of it
+        (:meth:`contactdamage.contact.FacetTerms.nodal`).
 
         ``tau = (nu_y, -nu_x)`` is the 2D tangent ((1, 0) on a plane with ``nu = (0, 1)``).
         A node is open where its contact pressure is 0, slipping where the trial traction
-        reaches the disc, ``|trial| >= (1 - 1e-8) mu p``, sticking otherwise.
+        reaches the disc, ``|trial| >= (1 - 1e-8) mu p``, sticking otherwise. The output
+        fields take at a node the traction summed over its pairs, and the slip, trial excess
+        and status of the pair that presses it most.
         """
         nodes = self._nodes()
-        out = {}
+        per = {name: [] for name in ("tangential_traction", "slip", "trial_excess", "mu_p")}
         with self._as_stepped():
-            for name, form in self._nodal_forms.items():
-                out[name] = nodes._assemble(form)[nodes.slave] / nodes.mass[nodes.slave]
-        pressure = nodes.pressure.x.array[nodes.slave]
-        status = np.where(pressure > 0, STICK, OPEN)
-        status[(pressure > 0) & (out["trial_excess"] >= -SLIP_TOLERANCE * out["mu_p"])] = SLIP
-        out["status"] = status.astype(float)
-        for name in ("tangential_traction", "slip", "trial_excess", "status"):
+            for part, forms in zip(nodes.parts, self._nodal_forms, strict=True):
+                for name in per:
+                    per[name].append(nodes.project(part, forms[name]) if forms is not None
+                                     else np.zeros(len(part.slave)))
+        per["status"] = []
+        for pressure, excess, mu_p in zip(nodes.per_pair["pressure"], per["trial_excess"],
+                                          per["mu_p"], strict=True):
+            status = np.where(pressure > 0, STICK, OPEN)
+            status[(pressure > 0) & (excess >= -SLIP_TOLERANCE * mu_p)] = SLIP
+            per["status"].append(status.astype(float))
+        self._per = per
+        out = {"x": nodes.x, "contact": nodes.pair_index,
+               "pressure": np.concatenate(nodes.per_pair["pressure"]),
+               "mu_p": np.concatenate(per["mu_p"]),
+               "tangential_traction": nodes.rows(per["tangential_traction"],
+                                                 self._fields["tangential_traction"], "sum")}
+        # The pair that presses a node most gives its slip, excess and status fields.
+        pressing = np.full(nodes.pressure.x.array.shape, -1.0)
+        owner = np.zeros(pressing.shape, dtype=int)
+        for i, (part, pressure) in enumerate(zip(nodes.parts, nodes.per_pair["pressure"],
+                                                 strict=True)):
+            more = pressure > pressing[part.slave]
+            pressing[part.slave[more]] = pressure[more]
+            owner[part.slave[more]] = i
+        for name in ("slip", "trial_excess", "status"):
             f = self._fields[name]
             f.x.array[:] = 0.0
-            f.x.array[nodes.slave] = out[name]
+            for i, (part, v) in enumerate(zip(nodes.parts, per[name], strict=True)):
+                mine = owner[part.slave] == i
+                f.x.array[part.slave[mine]] = v[mine]
             compat.scatter_forward(f)
-            out[name] = f.x.array[nodes.slave].copy()
-        out["x"] = nodes.x
-        out["contact"] = nodes.pair_index
-        out["pressure"] = pressure.copy()
+            out[name] = np.concatenate(per[name])
         return out
 
     def gathered(self) -> dict[str, np.ndarray]:
@@ -412,10 +437,9 @@ class Friction:
         """
         self.nodal()
         nodes = self.contact._nodal
-        s = -self._fields["trial_excess"].x.array
-        pressure = nodes.pressure.x.array
-        s = np.where(pressure > 0, s, np.minimum(s, 0.0))
-        return positive_length(s, nodes, self.comm)
+        indicators = [np.where(p > 0, -e, np.minimum(-e, 0.0)) for p, e in
+                      zip(nodes.per_pair["pressure"], self._per["trial_excess"], strict=True)]
+        return nodes.positive_length(indicators, self.comm)
 
     def output_fields(self) -> list[fem.Function]:
         """CG1 fields ``<prefix>_tangential_traction``, ``<prefix>_slip`` (the increment of

@@ -175,6 +175,29 @@ def test_an_elastic_body_slipping_keeps_the_energy_balance(shared_tmp, scene, ov
     assert rows["energy_error"].max() < 1e-6
 
 
+def test_two_obstacles_on_one_group_report_each_its_own_nodes(shared_tmp):
+    """The beam's two rollers touch the same group: contact_nodes.csv lists its nodes once
+    per roller, each roller's pressure its own, and a roller's nodal pressures times their
+    lumped lengths sum to its force in history.csv (the lumped projection keeps the
+    integral: exact to rounding). When the pairs shared one set of nodes, the mass counted
+    such nodes twice and the pressures read half."""
+    folder = shared_tmp / "rollers_nodes"
+    run_scene(_with(BEAM_ON_ROLLERS, ["output.fields=false", "output.plots=false"]), folder,
+              quiet=True)
+    nodes = np.genfromtxt(folder / "contact_nodes.csv", delimiter=",", names=True)
+    last = np.genfromtxt(folder / "history.csv", delimiter=",", names=True)[-1]
+    bottom = None
+    for i in (0, 1):
+        rows = nodes[nodes["contact"] == i]
+        x = np.sort(rows["x"])
+        assert bottom is None or np.array_equal(x, bottom)  # the same nodes, once each
+        bottom = x
+        length = np.gradient(x) * np.where((x == x[0]) | (x == x[-1]), 0.5, 1.0)
+        force = np.sum(rows["pressure"][np.argsort(rows["x"])] * length) * 0.1  # thickness
+        assert force == pytest.approx(last[f"contact{i}_force"], rel=1e-10)
+        assert force > 0.4 * last["contact2_force"]  # each roller carries its half
+
+
 BEAM_ON_ROLLERS = """
 name = "beam_on_rollers"
 [geometry]

@@ -118,14 +118,13 @@ def _interface_forms(contact, thickness):
             other_energy += spring
         if pair.spec.friction > 0:
             t_T, x = pair.tangential_traction, pair.friction_trial
-            slip = (x - t_T) / k  # the step's slip beyond the spring's stretch
             if penalty:
                 other_energy += ufl.dot(t_T, t_T) / (2 * k) * thickness * ds
-                # The spring's traction at the step's start: the trial less the slip's.
-                t_start = x + k * pair.slip
-                dissipation += 0.5 * ufl.dot(t_start + t_T, slip) * thickness * ds
-            else:
-                dissipation += ufl.dot(t_T, slip) * thickness * ds
+            # The step's slip beyond the spring's stretch, at its mean traction (Nitsche: at
+            # its end traction, the only one its forms hold).
+            start = pair.start_traction
+            mean = t_T if start is None else 0.5 * (start + t_T)
+            dissipation += ufl.dot(mean, x - t_T) / k * thickness * ds
             traction = traction + t_T
         obstacle = getattr(pair, "obstacle", None)  # None: a two-body pair
         if obstacle is not None and np.any(obstacle.motion) and not isinstance(traction, int):

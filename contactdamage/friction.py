@@ -140,7 +140,8 @@ class Friction:
             slave-only consistency part (``0`` for penalty). Their sum is the residual.
 
         Sets ``pair.tangential_traction`` (UFL vector ``t_T``), ``pair.friction_trial``
-        (the trial traction it projects), ``pair.slip`` (``du_T``),
+        (the trial traction it projects), ``pair.start_traction`` (penalty: the spring's
+        traction at the step's start; Nitsche: None), ``pair.slip`` (``du_T``),
         ``pair.trial_excess`` (``|trial| - mu p``, > 0 where slipping) and ``pair.mu_p``.
         """
         self._allocate()
@@ -167,6 +168,7 @@ class Friction:
             term = -ufl.dot(traction, v) * t * pair.ds
             own = 0
             self._stretch_terms.append((pair, fields, -traction / gamma_h))
+            start = -gamma_h * stretch  # the spring's traction at the step's start
         else:
             def sigma_T(w):
                 return ufl.dot(T, ufl.dot(self.contact.stress(w), n))
@@ -177,7 +179,11 @@ class Friction:
             # sigma_T(u) . sigma_T(v): the traction -proj(P_T) . T v and the rest.
             term = -ufl.dot(traction, ufl.dot(T, v)) * t * pair.ds
             own = theta / gamma_h * ufl.dot(traction - sigma_T(u), sigma_T(v)) * t * pair.ds
+            # No traction at the step's start in these forms: sigma_T(u_n) is no proxy where
+            # the node slipped (the beam on rollers' energy error: 8 % instead of 5 %).
+            start = None
         pair.tangential_traction = traction
+        pair.start_traction = start
         pair.friction_trial = trial
         pair.slip = slip
         pair.mu_p = radius

@@ -121,7 +121,10 @@ class NewtonTest:
     Newton then alternates between two residuals with updates of 1e-14 |u| until it runs
     out of iterations (the punch scene, docs/stability.md). An update that small is the
     end of Newton; the iterate is accepted if its residual is below the step's own
-    equilibrium tolerance (``solver.residual_tolerance`` |f_int|).
+    equilibrium tolerance (``solver.residual_tolerance`` |f_int|). ``|f_int|`` is that of
+    the step's start, or the first residual if larger: a step from rest has no internal
+    forces yet, only the load it must balance (a block pressed on another and against a
+    plate settled at 2e-5 N, 1e-9 of its forces, and failed its first step at every cut).
 
     Args:
         dtol: Divergence tolerance (``|F| > dtol |F_0|`` diverges; <= 0: never).
@@ -132,12 +135,14 @@ class NewtonTest:
         self.atol = 0.0
         self.rtol = 0.0
         self.loose = np.inf
+        self.residual_tolerance = 0.0
         self.residuals: list[float] = []
 
     def set_scale(self, solver, scale: float) -> None:
         """Tolerances of the next solve for internal forces of norm ``scale`` (N)."""
         self.atol = max(solver.snes_atol, solver.snes_rtol * scale)
         self.loose = max(self.atol, solver.residual_tolerance * scale)
+        self.residual_tolerance = solver.residual_tolerance
         self.residuals = []
 
     def __call__(self, snes, it, norms) -> int:
@@ -146,6 +151,8 @@ class NewtonTest:
         if it == 0:
             self.residuals = []
             self.rtol = rtol
+            if math.isfinite(fnorm):  # the load a step from rest balances (class notes)
+                self.loose = max(self.loose, self.residual_tolerance * fnorm)
         self.residuals.append(fnorm)
         f0 = self.residuals[0]
         if not math.isfinite(fnorm):

@@ -255,15 +255,17 @@ class _StopAtAttempt:
 
 
 def test_an_interrupted_summary_counts_the_step_cuts(shared_tmp):
-    """A block pushed up by a circle with one Newton iteration allowed: every attempt fails
-    (the active set needs more) and is cut; interrupted before the 4th attempt, the summary
+    """A block pushed up by a circle with one Newton iteration allowed and an equilibrium
+    tolerance below rounding: every attempt fails (the active set needs more, and no
+    further try can settle) and is cut; interrupted before the 4th attempt, the summary
     says 3 cuts and 0 steps. Left to run, it gives up after ``max_step_cuts`` = 6 cuts and
-    says 6."""
+    says 6. (With the default tolerance a further try settles the second cut's step.)"""
     from test_contact import block_scene
 
     from contactdamage.run import Interrupted
 
-    scene = block_scene(["solver.snes_max_it=1", "output.fields=false", "output.plots=false",
+    scene = block_scene(["solver.snes_max_it=1", "solver.residual_tolerance=1e-15",
+                         "output.fields=false", "output.plots=false",
                          'contact.0.obstacle="circle"', "contact.0.centre=[0.5, -2.0]",
                          "contact.0.radius=2.0", "geometry.mesh_size=0.1",
                          'geometry.cell="triangle"'])

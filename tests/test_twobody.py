@@ -582,3 +582,67 @@ def test_overlapping_bodies_are_rejected(tmp_path, capsys):
     assert err.startswith("error: contact: the bodies of 'upper_bottom'/'lower_top' start "
                           "overlapping by 0.001"), err
     assert not (tmp_path / "out").exists()  # nothing is written for a rejected scene
+
+
+PUSHED_BLOCK = """
+name = "pushed_block"
+[geometry]
+generator = "two_blocks"
+width = 0.2
+height = 0.1
+upper_width = 0.1
+upper_height = 0.1
+upper_offset = 0.05
+mesh_size = 0.01
+interface = "nonmatching"
+[model]
+hypothesis = "plane_strain"
+[materials.lower]
+elastic = true
+preset = "compression"
+[materials.upper]
+elastic = true
+preset = "compression"
+[[supports]]
+group = "bottom"
+fix = ["x", "y"]
+[loading]
+kind = "pressure"
+group = "top"
+value = 2.0e6
+steps = 20
+ramp_to = 0.5
+[[contact]]
+slave = "upper_bottom"
+master = "lower_top"
+friction = 0.6
+[[contact]]
+slave = "upper_left"
+obstacle = "plane"
+point = [0.05, 0.1]
+normal = [1.0, 0.0]
+motion = [2.0e-4, 0.0]
+motion_from = 0.5
+"""
+
+
+def test_a_block_pressed_on_another_and_pushed_by_a_plate_slides(shared_tmp):
+    """A user's scene: a block pressed (2 MPa) on a base block, with Coulomb friction
+    mu = 0.6 between them, then pushed sideways by a rigid plate that touches its side
+    from the start. Its first step, from rest, settles at 2e-5 N (1e-9 of its forces: the
+    plate's and the interface's penalties at gaps of rounding): that step's equilibrium
+    tolerance is residual_tolerance of the load it balances, as it is of the internal
+    forces at every later step (before, the internal forces at rest, zero, left no
+    tolerance to settle at, and the step failed at every cut). Once it slides, the plate
+    pushes with mu times the pressure's resultant, and the interface's friction resists
+    with as much (Coulomb's closed form, to the penalty's and Newton's rounding)."""
+    from contactdamage.run import run_scene
+
+    scene = scene_from_dict(apply_overrides(tomllib.loads(PUSHED_BLOCK), [
+        "output.fields=false", "output.plots=false"]))
+    summary = run_scene(scene, shared_tmp / "pushed", quiet=True)
+    assert summary["converged"], summary["reason"]
+    last = np.genfromtxt(shared_tmp / "pushed" / "history.csv", delimiter=",", names=True)[-1]
+    N = 2.0e6 * 0.1  # the pressure's resultant on the upper block's top (per metre)
+    assert last["contact1_force"] == pytest.approx(0.6 * N, rel=1e-8)
+    assert last["interface_tangential_force"] == pytest.approx(0.6 * N, rel=1e-8)

@@ -122,9 +122,9 @@ class NewtonTest:
     out of iterations (the punch scene, docs/stability.md). An update that small is the
     end of Newton; the iterate is accepted if its residual is below the step's own
     equilibrium tolerance (``solver.residual_tolerance`` |f_int|). ``|f_int|`` is that of
-    the step's start, or the first residual if larger: a step from rest has no internal
-    forces yet, only the load it must balance (a block pressed on another and against a
-    plate settled at 2e-5 N, 1e-9 of its forces, and failed its first step at every cut).
+    the step's start; a step from rest has none yet, and there the first residual, the
+    load it must balance, takes its place (a block pressed on another and against a plate
+    settled at 2e-5 N, 1e-9 of its forces, and failed its first step at every cut).
 
     Args:
         dtol: Divergence tolerance (``|F| > dtol |F_0|`` diverges; <= 0: never).
@@ -136,6 +136,7 @@ class NewtonTest:
         self.rtol = 0.0
         self.loose = np.inf
         self.residual_tolerance = 0.0
+        self.at_rest = False  # the solve starts with no internal forces
         self.residuals: list[float] = []
 
     def set_scale(self, solver, scale: float) -> None:
@@ -143,6 +144,7 @@ class NewtonTest:
         self.atol = max(solver.snes_atol, solver.snes_rtol * scale)
         self.loose = max(self.atol, solver.residual_tolerance * scale)
         self.residual_tolerance = solver.residual_tolerance
+        self.at_rest = scale == 0
         self.residuals = []
 
     def __call__(self, snes, it, norms) -> int:
@@ -151,7 +153,7 @@ class NewtonTest:
         if it == 0:
             self.residuals = []
             self.rtol = rtol
-            if math.isfinite(fnorm):  # the load a step from rest balances (class notes)
+            if self.at_rest and math.isfinite(fnorm):  # the load it balances (class notes)
                 self.loose = max(self.loose, self.residual_tolerance * fnorm)
         self.residuals.append(fnorm)
         f0 = self.residuals[0]

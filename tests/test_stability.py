@@ -407,16 +407,24 @@ def test_punch_variants_reach_their_full_indentation(shared_tmp, variant):
 @pytest.mark.slow
 def test_the_gradient_punch_on_a_low_friction_base_gives_up_in_words(shared_tmp):
     """At base friction 0.1 the gradient punch cannot pass the points held at a jump of
-    their law (docs/stability.md, 17). It stops, and says so, before its steps crawl on:
-    measured on session 25's machine, 128 steps and 48 s, each of the last 50 steps at 1/64
-    of its nominal dissipation or less (261 steps and 148 s to the same stop before the
-    cut-floor rule); on session 24's, 94 steps, by 6 cuts of one step."""
+    their law (docs/stability.md, 17). It stops near 0.155 of its travel, and says so,
+    before its steps crawl on: measured on session 25's machine, 128 steps and 48 s, each of
+    the last 50 steps at 1/64 of its nominal dissipation or less, the last try cut by the
+    held points (261 steps and 148 s to the same stop before the cut-floor rule); on session
+    24's, 94 steps, by 6 cuts of one step. Which of the two ends it is decided by rounding:
+    since session 26's first step from rest settles at the scene's residual_tolerance, the
+    run stops at 0.1562 after 6 cuts of a dissipation-controlled step whose Newton
+    stagnates at 331 N against 4 N, its residual history in words."""
     scene = load_scene("punch", ["output.fields=false", "output.plots=false",
                                  "contact.0.friction=0.1"])
     summary = run_scene(scene, shared_tmp / "punch_mu01", quiet=True)
     assert not summary["converged"]
     assert summary["steps"] <= 200
-    assert "held at a kink of the damage law" in summary["reason"]
+    assert 0.15 < summary["load_factor"] < 0.16
+    reason = summary["reason"]
+    assert ("held at a kink of the damage law" in reason
+            or "dissipation-controlled step" in reason and "failed after 6 cuts" in reason
+            and "residual" in reason), reason
 
 
 LOCAL = ['model.regularisation="local"']

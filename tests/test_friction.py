@@ -179,8 +179,10 @@ def test_two_obstacles_on_one_group_report_each_its_own_nodes(shared_tmp):
     """The beam's two rollers touch the same group: contact_nodes.csv lists its nodes once
     per roller, each roller's pressure its own, and a roller's nodal pressures times their
     lumped lengths sum to its force in history.csv (the lumped projection keeps the
-    integral: exact to rounding). When the pairs shared one set of nodes, the mass counted
-    such nodes twice and the pressures read half."""
+    integral), to the precision of the file's 10 significant digits: a node's length, from
+    two coordinates of up to 0.4 m rounded to 5e-11 m and 1 cm apart, carries up to 5e-9 of
+    itself (measured 1.4e-10 on DOLFINx 0.9, 6e-11 on 0.5). When the pairs shared one set of
+    nodes, the mass counted such nodes twice and the pressures read half."""
     folder = shared_tmp / "rollers_nodes"
     run_scene(_with(BEAM_ON_ROLLERS, ["output.fields=false", "output.plots=false"]), folder,
               quiet=True)
@@ -194,7 +196,7 @@ def test_two_obstacles_on_one_group_report_each_its_own_nodes(shared_tmp):
         bottom = x
         length = np.gradient(x) * np.where((x == x[0]) | (x == x[-1]), 0.5, 1.0)
         force = np.sum(rows["pressure"][np.argsort(rows["x"])] * length) * 0.1  # thickness
-        assert force == pytest.approx(last[f"contact{i}_force"], rel=1e-10)
+        assert force == pytest.approx(last[f"contact{i}_force"], rel=1e-8)
         assert force > 0.4 * last["contact2_force"]  # each roller carries its half
 
 

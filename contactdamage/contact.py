@@ -275,9 +275,13 @@ class FacetTerms:
             positive in contact, negative outside it, so its zero crossing is the edge of
             the contact zone.
         """
+        return self._slave_nodes().values()
+
+    def _slave_nodes(self) -> _SlaveNodes:
+        """The projections of the nodal sensors (built on first use)."""
         if self._nodal is None:
             self._nodal = _SlaveNodes(self)
-        return self._nodal.values()
+        return self._nodal
 
     def width(self) -> float:
         """Length of slave boundary where the pressure is positive, all pairs (m, 2D).
@@ -286,9 +290,8 @@ class FacetTerms:
         (end nodes, and the midpoint for P2), so the edge of the contact zone can lie
         between nodes.
         """
-        self.nodal()
-        nodes = self._nodal
-        return nodes.positive_length(nodes.per_pair["trial_pressure"], self.comm)
+        nodes = self._slave_nodes()
+        return nodes.positive_length(nodes.per_pair("trial_pressure"), self.comm)
 
     def output_fields(self) -> list[fem.Function]:
         """CG1 fields ``<prefix>_pressure`` and ``<prefix>_gap`` (0 off the slave nodes)."""
@@ -479,7 +482,6 @@ class _SlaveNodes:
         self.x = np.concatenate([coords[q.slave] for q in self.parts])
         self.pair_index = np.concatenate([np.full(len(q.slave), float(q.pair.index))
                                           for q in self.parts])
-        self.per_pair: dict[str, list[np.ndarray]] = {}  # values() of the last call, by part
 
     def _assemble(self, form) -> np.ndarray:
         b = self._fem_petsc.assemble_vector(form)
@@ -491,6 +493,10 @@ class _SlaveNodes:
     def project(self, part, form) -> np.ndarray:
         """A facet form's lumped nodal values at one pair's owned slave nodes."""
         return self._assemble(form)[part.slave] / part.mass
+
+    def per_pair(self, name: str) -> list[np.ndarray]:
+        """The nodal values of one of :attr:`NAMES`, an array per pair."""
+        return [self.project(q, q.forms[name]) for q in self.parts]
 
     def rows(self, values: list[np.ndarray], field: fem.Function, how: str) -> np.ndarray:
         """The pairs' nodal ``values`` (one array per part) as rows, and in ``field`` (ghosts
@@ -505,7 +511,7 @@ class _SlaveNodes:
                 combined[q.slave] = op(combined[q.slave], v)
         field.x.array[:] = np.where(np.isfinite(combined), combined, 0.0)
         compat.scatter_forward(field)
-        return np.concatenate(values) if values else np.zeros(0)
+        return np.concatenate(values)
 
     def positive_length(self, values: list[np.ndarray], comm) -> float:
         """Length of slave boundary where the pairs' nodal ``values`` (one array per part)
@@ -520,8 +526,7 @@ class _SlaveNodes:
         return total
 
     def values(self) -> dict[str, np.ndarray]:
-        per = {name: [self.project(q, q.forms[name]) for q in self.parts] for name in self.NAMES}
-        self.per_pair = per
+        per = {name: self.per_pair(name) for name in self.NAMES}
         return {"x": self.x, "contact": self.pair_index,
                 "pressure": self.rows(per["pressure"], self.pressure, "sum"),
                 "trial_pressure": self.rows(per["trial_pressure"], self.trial_pressure, "max"),

@@ -344,9 +344,8 @@ class Friction:
 
     def _nodes(self):
         """Lumped nodal projections, pair by pair (same space, masses and facets as the
-        contact sensors, whose values it refreshes)."""
-        self.contact.nodal()
-        nodes = self.contact._nodal
+        contact sensors)."""
+        nodes = self.contact._slave_nodes()
         if self._nodal_forms is None:
             w = ufl.TestFunction(nodes.S)
             ds = ufl.Measure("ds", domain=self.mesh,
@@ -389,29 +388,16 @@ class Friction:
         and status of the pair that presses it most.
         """
         nodes = self._nodes()
-        per = {name: [] for name in ("tangential_traction", "slip", "trial_excess", "mu_p")}
-        with self._as_stepped():
-            for part, forms in zip(nodes.parts, self._nodal_forms, strict=True):
-                for name in per:
-                    per[name].append(nodes.project(part, forms[name]) if forms is not None
-                                     else np.zeros(len(part.slave)))
-        per["status"] = []
-        for pressure, excess, mu_p in zip(nodes.per_pair["pressure"], per["trial_excess"],
-                                          per["mu_p"], strict=True):
-            status = np.where(pressure > 0, STICK, OPEN)
-            status[(pressure > 0) & (excess >= -SLIP_TOLERANCE * mu_p)] = SLIP
-            per["status"].append(status.astype(float))
-        self._per = per
+        per = self._per_pair(nodes)
         out = {"x": nodes.x, "contact": nodes.pair_index,
-               "pressure": np.concatenate(nodes.per_pair["pressure"]),
+               "pressure": np.concatenate(per["pressure"]),
                "mu_p": np.concatenate(per["mu_p"]),
                "tangential_traction": nodes.rows(per["tangential_traction"],
                                                  self._fields["tangential_traction"], "sum")}
         # The pair that presses a node most gives its slip, excess and status fields.
         pressing = np.full(nodes.pressure.x.array.shape, -1.0)
         owner = np.zeros(pressing.shape, dtype=int)
-        for i, (part, pressure) in enumerate(zip(nodes.parts, nodes.per_pair["pressure"],
-                                                 strict=True)):
+        for i, (part, pressure) in enumerate(zip(nodes.parts, per["pressure"], strict=True)):
             more = pressure > pressing[part.slave]
             pressing[part.slave[more]] = pressure[more]
             owner[part.slave[more]] = i
@@ -424,6 +410,24 @@ class Friction:
             compat.scatter_forward(f)
             out[name] = np.concatenate(per[name])
         return out
+
+    def _per_pair(self, nodes) -> dict[str, list[np.ndarray]]:
+        """The nodal quantities of :meth:`nodal` and the contact pressure, an array per part
+        of the contact sensors ``nodes`` (zeros for a frictionless pair)."""
+        per = {name: [] for name in ("tangential_traction", "slip", "trial_excess", "mu_p")}
+        with self._as_stepped():
+            for part, forms in zip(nodes.parts, self._nodal_forms, strict=True):
+                for name in per:
+                    per[name].append(nodes.project(part, forms[name]) if forms is not None
+                                     else np.zeros(len(part.slave)))
+        per["pressure"] = nodes.per_pair("pressure")
+        per["status"] = []
+        for pressure, excess, mu_p in zip(per["pressure"], per["trial_excess"], per["mu_p"],
+                                          strict=True):
+            status = np.where(pressure > 0, STICK, OPEN)
+            status[(pressure > 0) & (excess >= -SLIP_TOLERANCE * mu_p)] = SLIP
+            per["status"].append(status.astype(float))
+        return per
 
     def gathered(self) -> dict[str, np.ndarray]:
         """:meth:`nodal` of the slave nodes of all ranks (2D: ``x`` is the first coordinate),
@@ -441,10 +445,10 @@ class Friction:
         is interpolated linearly between the nodes, as for the contact width. Open nodes
         have ``mu p = 0``, so their indicator is ``<= 0``.
         """
-        self.nodal()
-        nodes = self.contact._nodal
+        nodes = self._nodes()
+        per = self._per_pair(nodes)
         indicators = [np.where(p > 0, -e, np.minimum(-e, 0.0)) for p, e in
-                      zip(nodes.per_pair["pressure"], self._per["trial_excess"], strict=True)]
+                      zip(per["pressure"], per["trial_excess"], strict=True)]
         return nodes.positive_length(indicators, self.comm)
 
     def output_fields(self) -> list[fem.Function]:
